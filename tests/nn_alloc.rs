@@ -3,12 +3,13 @@
 //! A counting global allocator records allocations made by the current thread (so tests
 //! running in parallel do not disturb each other).
 //!
-//! One exception is outside our code: gemm 0.19's general kernel allocates one or two small
-//! scratch buffers per call (packing space and a flag vector, in gemm-common's `gemm.rs`),
-//! freed before it returns; its crate offers no way to pass them in. So for batched passes
-//! the test asserts that `nn` allocates exactly what the same gemm calls allocate when made
-//! directly, i.e. nothing of its own. Batch-1 inference (gemv paths), Adam, zero_grad,
-//! Polyak and clipping allocate nothing at all.
+//! With AVX-512, `nn` runs its own kernels and a batched pass allocates nothing at all. Without
+//! it, products go through gemm 0.19, whose general kernel allocates one or two small scratch
+//! buffers per call (packing space and a flag vector, in gemm-common's `gemm.rs`), freed
+//! before it returns; its crate offers no way to pass them in. There the test asserts that
+//! `nn` allocates exactly what the same gemm calls allocate when made directly, i.e. nothing
+//! of its own. Batch-1 inference, Adam (with the repacking after it), zero_grad, Polyak and
+//! clipping allocate nothing on either path.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -121,8 +122,18 @@ fn gemm_allocations_of_pass(mlp: &Mlp, batch: usize) -> usize {
     total
 }
 
+/// What one forward + backward pass may allocate: nothing with the AVX-512 kernels, else
+/// gemm's own scratch.
+fn allowed_allocations(mlp: &Mlp, batch: usize) -> usize {
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        0
+    } else {
+        gemm_allocations_of_pass(mlp, batch)
+    }
+}
+
 #[test]
-fn batched_passes_allocate_nothing_beyond_gemm_scratch() {
+fn batched_passes_allocate_nothing_of_their_own() {
     for (hidden, batch) in [(256, 256), (64, 64), (16, 8)] {
         let mut q = critic(hidden);
         let mut cache = MlpCache::new(&q, batch);
@@ -131,13 +142,18 @@ fn batched_passes_allocate_nothing_beyond_gemm_scratch() {
         // The first call sets up gemm's thread-local cache; measure from the second.
         q.forward(&mut cache, &x, batch);
         q.backward_with_input_grad(&mut cache, &d);
-        let expected = gemm_allocations_of_pass(&q, batch);
+        let expected = allowed_allocations(&q, batch);
         for _ in 0..3 {
             let ours = allocations_in(|| {
                 q.forward(&mut cache, &x, batch);
                 q.backward_with_input_grad(&mut cache, &d);
             });
             assert_eq!(ours, expected, "hidden {hidden} batch {batch}");
+            let fresh = allocations_in(|| {
+                q.forward(&mut cache, &x, batch);
+                q.backward_fresh(&mut cache, &d);
+            });
+            assert!(fresh <= expected, "hidden {hidden} batch {batch}");
         }
         let mut cache2 = MlpCache::new(&q, batch);
         q.forward(&mut cache2, &x, batch);
@@ -168,8 +184,10 @@ fn optimiser_and_flat_updates_allocate_nothing() {
     q.grads_mut().fill(0.5);
     let n = allocations_in(|| {
         for _ in 0..3 {
-            let (p, g) = q.params_and_grads_mut();
-            adam.step(p, g);
+            {
+                let (mut p, g) = q.params_and_grads_mut();
+                adam.step(&mut p, g);
+            }
             adam.set_learning_rate(1e-4);
             nn::clip_grad_norm(q.grads_mut(), 0.5);
             let _ = nn::grad_norm(&[q.grads()]);

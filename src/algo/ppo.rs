@@ -672,11 +672,15 @@ impl Ppo {
                     ],
                     max_grad_norm,
                 );
-                let (p, g) = self.policy.params_and_grads_mut();
-                self.policy_opt.step(p, g);
+                {
+                    let (mut p, g) = self.policy.params_and_grads_mut();
+                    self.policy_opt.step(&mut p, g);
+                }
                 self.log_std_opt.step(&mut self.log_std, &self.log_std_grad);
-                let (p, g) = self.value.params_and_grads_mut();
-                self.value_opt.step(p, g);
+                {
+                    let (mut p, g) = self.value.params_and_grads_mut();
+                    self.value_opt.step(&mut p, g);
+                }
 
                 sums.policy_loss += finite("policy_loss", pl.policy_loss, step)?;
                 sums.value_loss += finite("value_loss", value_loss, step)?;
@@ -738,7 +742,8 @@ impl Ppo {
         let (src, dst) = (self.policy.layer_range(last), net.layer_range(last));
         let n_in = self.policy.layers()[last].in_features;
         let from = &self.policy.params()[src];
-        let to = &mut net.params_mut()[dst];
+        let mut params = net.params_mut();
+        let to = &mut params[dst];
         // Weights are stored [in, out], then the bias.
         for i in 0..n_in {
             for j in 0..a {
@@ -750,6 +755,7 @@ impl Ppo {
             to[n_in * 2 * a + j] = from[n_in * a + j];
             to[n_in * 2 * a + a + j] = self.log_std[j];
         }
+        drop(params);
         net
     }
 
@@ -759,9 +765,9 @@ impl Ppo {
     pub fn restore(spec: LearnerSpec, c: &Checkpoint) -> Result<Self, LearnError> {
         let config: PpoConfig = c.meta("config")?;
         let mut learner = Self::with_config(spec, config)?;
-        c.f32_into("policy.params", learner.policy.params_mut())?;
+        c.f32_into("policy.params", &mut learner.policy.params_mut())?;
         c.f32_into("log_std", &mut learner.log_std)?;
-        c.f32_into("value.params", learner.value.params_mut())?;
+        c.f32_into("value.params", &mut learner.value.params_mut())?;
         learner.policy_opt = c.meta("policy_opt")?;
         learner.log_std_opt = c.meta("log_std_opt")?;
         learner.value_opt = c.meta("value_opt")?;
@@ -894,8 +900,7 @@ pub fn policy_loss_backward(
     for g in log_std_grad.iter_mut() {
         *g -= ent_coef;
     }
-    policy.zero_grad();
-    policy.backward(cache, &d_mean[..b * a]);
+    policy.backward_fresh(cache, &d_mean[..b * a]);
     let policy_loss = surrogate / b as f64;
     PolicyLoss {
         loss: policy_loss - f64::from(ent_coef) * entropy,
@@ -940,8 +945,7 @@ pub fn value_loss_backward(
             0.0
         };
     }
-    value.zero_grad();
-    value.backward(cache, &d_value[..b]);
+    value.backward_fresh(cache, &d_value[..b]);
     loss / b as f64
 }
 

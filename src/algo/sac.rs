@@ -269,7 +269,7 @@ impl Sac {
                 crate::nn::Init::TorchDefault,
                 &mut rng,
             )?;
-            Some([v.clone(), v])
+            Some([v.clone(), v.forward_only()])
         } else {
             None
         };
@@ -338,7 +338,7 @@ impl Sac {
             value_opt: value.as_ref().map(|[v, _]| adam(v.num_params())),
             ent_coef_opt: adam(1),
             pool: learner_pool(config.threads)?,
-            critic_targets: critics.clone(),
+            critic_targets: critics.clone().map(Mlp::forward_only),
             actor,
             critics,
             value,
@@ -475,8 +475,10 @@ impl Sac {
         let update = |critic: &mut Mlp, cache: &mut MlpCache, opt: &mut Adam, d_q: &mut [f32]| {
             let result = critic_mse_backward(critic, cache, q_input, target_q, d_q, b, 0.5);
             opt.set_learning_rate(lr);
-            let (params, grads) = critic.params_and_grads_mut();
-            opt.step(params, grads);
+            {
+                let (mut params, grads) = critic.params_and_grads_mut();
+                opt.step(&mut params, grads);
+            }
             result
         };
         let ([k0, k1], [c0, c1], [o0, o1]) = (
@@ -540,15 +542,19 @@ impl Sac {
                 .losses
                 .add(5, finite("vf_loss", vf_loss, step)?);
             opt.set_learning_rate(lr);
-            let (params, grads) = value.params_and_grads_mut();
-            opt.step(params, grads);
+            {
+                let (mut params, grads) = value.params_and_grads_mut();
+                opt.step(&mut params, grads);
+            }
             if gradient_step.is_multiple_of(u64::from(c.target_update_interval)) {
                 value_target.soft_update_from(value, c.tau as f32)?;
             }
         }
         self.actor_opt.set_learning_rate(lr);
-        let (params, grads) = self.actor.params_and_grads_mut();
-        self.actor_opt.step(params, grads);
+        {
+            let (mut params, grads) = self.actor.params_and_grads_mut();
+            self.actor_opt.step(&mut params, grads);
+        }
 
         if self.value.is_none() && gradient_step.is_multiple_of(u64::from(c.target_update_interval))
         {
@@ -563,22 +569,22 @@ impl Sac {
     pub fn restore(spec: LearnerSpec, c: &Checkpoint) -> Result<Self, LearnError> {
         let config: SacConfig = c.meta("config")?;
         let mut learner = Self::with_config(spec, config)?;
-        c.f32_into("actor.params", learner.actor.params_mut())?;
+        c.f32_into("actor.params", &mut learner.actor.params_mut())?;
         for (i, (critic, target)) in learner
             .critics
             .iter_mut()
             .zip(&mut learner.critic_targets)
             .enumerate()
         {
-            c.f32_into(&format!("critic{}.params", i + 1), critic.params_mut())?;
+            c.f32_into(&format!("critic{}.params", i + 1), &mut critic.params_mut())?;
             c.f32_into(
                 &format!("critic{}_target.params", i + 1),
-                target.params_mut(),
+                &mut target.params_mut(),
             )?;
         }
         if let Some([v, vt]) = &mut learner.value {
-            c.f32_into("value.params", v.params_mut())?;
-            c.f32_into("value_target.params", vt.params_mut())?;
+            c.f32_into("value.params", &mut v.params_mut())?;
+            c.f32_into("value_target.params", &mut vt.params_mut())?;
             learner.value_opt = Some(c.meta("value_opt")?);
         }
         learner.actor_opt = c.meta("actor_opt")?;
@@ -725,8 +731,7 @@ pub fn sac_actor_backward(
     loss /= b as f64;
     s.d_log_prob[..b].fill(alpha / b as f32);
     pi.head_grad(s.d_actions, s.d_log_prob, a, b, s.d_head);
-    actor.zero_grad();
-    actor.backward(actor_cache, &s.d_head[..b * 2 * a]);
+    actor.backward_fresh(actor_cache, &s.d_head[..b * 2 * a]);
     loss
 }
 

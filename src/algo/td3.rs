@@ -259,8 +259,8 @@ impl Td3 {
             ),
             actor_opt: adam(actor.num_params()),
             critic_opts: critics.iter().map(|c| adam(c.num_params())).collect(),
-            actor_target: actor.clone(),
-            critic_targets: critics.clone(),
+            actor_target: actor.clone().forward_only(),
+            critic_targets: critics.iter().cloned().map(Mlp::forward_only).collect(),
             actor,
             critics,
             n_updates: 0,
@@ -338,8 +338,10 @@ impl Td3 {
                 q1_mean = q_mean;
             }
             opt.set_learning_rate(lr);
-            let (params, grads) = critic.params_and_grads_mut();
-            opt.step(params, grads);
+            {
+                let (mut params, grads) = critic.params_and_grads_mut();
+                opt.step(&mut params, grads);
+            }
         }
         let step = self.collector.total_steps();
         self.collector
@@ -365,8 +367,10 @@ impl Td3 {
                 .losses
                 .add(1, finite("actor_loss", actor_loss, step)?);
             self.actor_opt.set_learning_rate(lr);
-            let (params, grads) = self.actor.params_and_grads_mut();
-            self.actor_opt.step(params, grads);
+            {
+                let (mut params, grads) = self.actor.params_and_grads_mut();
+                self.actor_opt.step(&mut params, grads);
+            }
             let tau = c.tau as f32;
             for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
                 target.soft_update_from(critic, tau)?;
@@ -380,8 +384,11 @@ impl Td3 {
     pub fn restore(spec: LearnerSpec, c: &Checkpoint) -> Result<Self, LearnError> {
         let config: Td3Config = c.meta("config")?;
         let mut learner = Self::with_config(spec, config)?;
-        c.f32_into("actor.params", learner.actor.params_mut())?;
-        c.f32_into("actor_target.params", learner.actor_target.params_mut())?;
+        c.f32_into("actor.params", &mut learner.actor.params_mut())?;
+        c.f32_into(
+            "actor_target.params",
+            &mut learner.actor_target.params_mut(),
+        )?;
         for (i, (critic, target)) in learner
             .critics
             .iter_mut()
@@ -389,8 +396,8 @@ impl Td3 {
             .enumerate()
         {
             let (name, target_name) = critic_names(i);
-            c.f32_into(&format!("{name}.params"), critic.params_mut())?;
-            c.f32_into(&format!("{target_name}.params"), target.params_mut())?;
+            c.f32_into(&format!("{name}.params"), &mut critic.params_mut())?;
+            c.f32_into(&format!("{target_name}.params"), &mut target.params_mut())?;
         }
         learner.actor_opt = c.meta("actor_opt")?;
         learner.critic_opts = c.meta("critic_opts")?;
@@ -428,8 +435,7 @@ pub fn critic_mse_backward(
         q_sum += f64::from(q[i]);
         d_q[i] = 2.0 * scale * err / b as f32;
     }
-    critic.zero_grad();
-    critic.backward(cache, &d_q[..b]);
+    critic.backward_fresh(cache, &d_q[..b]);
     (loss / b as f64, q_sum / b as f64)
 }
 
@@ -456,8 +462,7 @@ pub fn actor_loss_backward(
     for i in 0..b {
         d_actions[i * a..(i + 1) * a].copy_from_slice(&d_input[i * (d + a) + d..(i + 1) * (d + a)]);
     }
-    actor.zero_grad();
-    actor.backward(actor_cache, &d_actions[..b * a]);
+    actor.backward_fresh(actor_cache, &d_actions[..b * a]);
     loss
 }
 

@@ -58,6 +58,43 @@ impl Activation {
         )
     }
 
+    /// `y = tanh(y)` in place when this is `Tanh` (the kernels fuse only bias and ReLU into
+    /// their store, so tanh layers take this one extra pass); other activations do nothing.
+    pub(crate) fn apply_tanh_in_place(self, y: &mut [f32]) {
+        if self == Activation::Tanh {
+            super::simd::vectorized(
+                #[inline(always)]
+                || {
+                    for v in y.iter_mut() {
+                        *v = tanh(*v);
+                    }
+                },
+            )
+        }
+    }
+
+    /// `d = d * f'(z)` in place, from the output `y = f(z)`: [`Activation::backward`] for a
+    /// gradient that is already where it has to go.
+    pub(crate) fn backward_in_place(self, y: &[f32], d: &mut [f32]) {
+        debug_assert!(y.len() == d.len());
+        super::simd::vectorized(
+            #[inline(always)]
+            || match self {
+                Activation::Identity => {}
+                Activation::Relu => {
+                    for (d, &y) in d.iter_mut().zip(y) {
+                        *d = if y > 0.0 { *d } else { 0.0 };
+                    }
+                }
+                Activation::Tanh => {
+                    for (d, &y) in d.iter_mut().zip(y) {
+                        *d *= 1.0 - y * y;
+                    }
+                }
+            },
+        )
+    }
+
     /// `dL/dz = dL/dy * f'(z)`, with `f'` written in terms of the output `y = f(z)`, so the
     /// cache only has to keep outputs: ReLU' = [y > 0], tanh' = 1 - y^2.
     pub(crate) fn backward(self, y: &[f32], d_y: &[f32], d_z: &mut [f32]) {

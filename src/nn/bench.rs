@@ -196,8 +196,10 @@ pub fn critic_update(
             *d = 2.0 * (q - y) / batch as f32;
         }
         critic.backward(&mut cache, &d_q);
-        let (params, grads) = critic.params_and_grads_mut();
-        adam.step(params, grads);
+        {
+            let (mut params, grads) = critic.params_and_grads_mut();
+            adam.step(&mut params, grads);
+        }
     });
     let flops = update_flops(&critic, batch);
     Ok(CriticUpdateBench {

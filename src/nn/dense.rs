@@ -10,12 +10,12 @@
 //! 4.6 us this way against 25 us with PyTorch's layout, and the 256 x 256 products are equal.
 //! The safetensors code transposes to PyTorch's layout on save and back on load.
 //!
-//! Tiny dimensions (a 3- or 4-wide input layer, a 1-wide critic output) also go through gemm.
-//! Measured against AVX-512 hand loops (dot products, axpys), gemm was about twice as fast on
-//! the forward and weight-gradient products of a 4 -> 256 or 4 -> 64 layer and on the
-//! 256 -> 1 products; the hand loops won only the 4 -> 256 input gradient (16 against 21 us
-//! at batch 256) and the 64 -> 1 gradients at batch 64 (0.4 against 1.1 us), each about 1%
-//! of its update. So there is one code path.
+//! Two paths compute the same products:
+//! - the public methods below take only caller slices and call the `gemm` crate;
+//! - the `*_packed` methods, which [`crate::nn::Mlp`] uses, take a [`DensePack`] (the weights
+//!   rearranged for the AVX-512 kernels of `kernel.rs`, rebuilt after each change of the
+//!   weights) and fuse the bias, ReLU and the derivative of the layer below into the products.
+//!   Without AVX-512 the pack is empty and they fall back to the first path.
 //!
 //! The layer holds only its shape; parameters, gradients and activations live in caller
 //! slices, so an [`crate::nn::Mlp`] can keep all of them in flat vectors.
@@ -24,6 +24,39 @@ use serde::{Deserialize, Serialize};
 
 use super::activation::Activation;
 use super::gemm::{Mat, matmul, parallelism};
+use super::kernel::{self, Aligned, Epilogue, Strided};
+
+/// Whether a dimension is too narrow for packed panels (a critic's single output, a 3-wide
+/// observation): those products go through dot products instead.
+fn narrow(n: usize) -> bool {
+    n < 16
+}
+
+/// One layer's weights rearranged for the AVX-512 kernels; empty when they are unavailable.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct DensePack {
+    /// `W` in panels for the forward product, or `W^T` (`[out, in]`) for a narrow output.
+    forward: Aligned,
+    /// `W^T` in panels for the input gradient; empty for a narrow input (which reads `W`).
+    input_grad: Aligned,
+}
+
+impl DensePack {
+    /// Whether the packed kernels can be used.
+    fn ready(&self) -> bool {
+        !self.forward.is_empty()
+    }
+}
+
+/// The activation derivative fused into an input gradient: that of the layer below, whose
+/// output `y` is this layer's input.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Below<'a> {
+    /// The layer below's activation.
+    pub activation: Activation,
+    /// Its output, `[batch, in]`.
+    pub y: &'a [f32],
+}
 
 /// The shape and activation of one dense layer; its parameters live elsewhere.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -54,6 +87,198 @@ impl Dense {
     /// Number of parameters, `in * out + out`.
     pub fn num_params(&self) -> usize {
         self.weight_len() + self.out_features
+    }
+
+    /// An empty-or-sized pack for this layer: sized when the AVX-512 kernels are available,
+    /// with input-gradient panels if `backward`.
+    pub(crate) fn new_pack(&self, backward: bool) -> DensePack {
+        if !kernel::available() {
+            return DensePack::default();
+        }
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        let forward = if narrow(n_out) {
+            n_in * n_out
+        } else {
+            kernel::packed_len(n_in, n_out)
+        };
+        let input_grad = if narrow(n_in) || !backward {
+            0
+        } else {
+            kernel::packed_len(n_out, n_in)
+        };
+        DensePack {
+            forward: Aligned::zeros(forward),
+            input_grad: Aligned::zeros(input_grad),
+        }
+    }
+
+    /// Rewrites `pack` from `params` (this layer's `[W | b]`); does nothing to an empty pack.
+    pub(crate) fn repack(&self, params: &[f32], pack: &mut DensePack) {
+        if !pack.ready() {
+            return;
+        }
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        let w = &params[..self.weight_len()];
+        if narrow(n_out) {
+            for (o, row) in pack.forward.chunks_exact_mut(n_in).enumerate() {
+                for (i, v) in row.iter_mut().enumerate() {
+                    *v = w[i * n_out + o];
+                }
+            }
+        } else {
+            kernel::pack_rows(&mut pack.forward, w, n_out, n_in, n_out, None);
+        }
+        if !pack.input_grad.is_empty() {
+            // B[o, i] = W[i, o]: the rows of the source are W's rows, one per input.
+            kernel::pack_transposed(&mut pack.input_grad, w, n_out, n_out, n_in);
+        }
+    }
+
+    /// [`Dense::forward`] through the pack, with the bias and ReLU fused into the product.
+    pub(crate) fn forward_packed(
+        &self,
+        params: &[f32],
+        pack: &DensePack,
+        input: &[f32],
+        output: &mut [f32],
+        batch: usize,
+    ) {
+        if !pack.ready() {
+            return self.forward(params, input, output, batch, 1);
+        }
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        let b = &params[self.weight_len()..self.num_params()];
+        let y = &mut output[..batch * n_out];
+        let epilogue = match self.activation {
+            Activation::Relu => Epilogue::BiasRelu(b),
+            Activation::Identity | Activation::Tanh => Epilogue::Bias(b),
+        };
+        if narrow(n_out) {
+            kernel::dot_rows(
+                y,
+                n_out,
+                input,
+                n_in,
+                &pack.forward,
+                n_in,
+                batch,
+                n_in,
+                n_out,
+                epilogue,
+            );
+        } else {
+            let x = Strided {
+                data: &input[..batch * n_in],
+                rs: n_in,
+                cs: 1,
+            };
+            kernel::gemm_packed(y, n_out, x, &pack.forward, batch, n_in, n_out, epilogue);
+        }
+        self.activation.apply_tanh_in_place(y);
+    }
+
+    /// [`Dense::accumulate_param_grads`] with the kernels, or with `overwrite` the gradients
+    /// of this pass alone (saving the zeroing sweep and the read of the old values); `scratch`
+    /// holds the packed `dz` (at least `kernel::packed_len(batch, out)` long).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn param_grads_packed(
+        &self,
+        grads: &mut [f32],
+        pack: &DensePack,
+        input: &[f32],
+        d_pre: &[f32],
+        batch: usize,
+        scratch: &mut [f32],
+        overwrite: bool,
+    ) {
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        let grads = &mut grads[..self.num_params()];
+        if !pack.ready() || narrow(n_out) {
+            if overwrite {
+                grads.fill(0.0);
+            }
+            if !pack.ready() {
+                return self.accumulate_param_grads(grads, input, d_pre, batch, 1);
+            }
+        }
+        let (d_w, d_b) = grads.split_at_mut(self.weight_len());
+        let d_pre = &d_pre[..batch * n_out];
+        if narrow(n_out) {
+            kernel::weight_grad_narrow(d_w, input, n_in, d_pre, n_out, batch, n_in, n_out);
+            column_sums(d_pre, d_b);
+        } else {
+            if overwrite {
+                d_b.fill(0.0);
+            }
+            // The bias gradient is summed while dz is packed, which reads it anyway.
+            kernel::pack_rows(scratch, d_pre, n_out, batch, n_out, Some(d_b));
+            let x = Strided {
+                data: &input[..batch * n_in],
+                rs: 1,
+                cs: n_in,
+            };
+            let epilogue = if overwrite {
+                Epilogue::Store
+            } else {
+                Epilogue::Accumulate
+            };
+            kernel::gemm_packed(d_w, n_out, x, scratch, n_in, batch, n_out, epilogue);
+        }
+    }
+
+    /// `dL/dx = dz W^T`, times the derivative of `below` when given (then it is the layer
+    /// below's `dL/dz`), through the pack.
+    pub(crate) fn input_grad_packed(
+        &self,
+        params: &[f32],
+        pack: &DensePack,
+        d_pre: &[f32],
+        d_input: &mut [f32],
+        batch: usize,
+        below: Option<Below<'_>>,
+    ) {
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        let d_x = &mut d_input[..batch * n_in];
+        if !pack.ready() || (!narrow(n_in) && pack.input_grad.is_empty()) {
+            self.input_grad(params, d_pre, d_x, batch, 1);
+            if let Some(below) = below {
+                below
+                    .activation
+                    .backward_in_place(&below.y[..batch * n_in], d_x);
+            }
+            return;
+        }
+        let epilogue = match below {
+            None => Epilogue::Store,
+            Some(Below { activation, y }) => match activation {
+                Activation::Identity => Epilogue::Store,
+                Activation::Relu => Epilogue::ReluGrad { y, ld: n_in },
+                Activation::Tanh => Epilogue::TanhGrad { y, ld: n_in },
+            },
+        };
+        let d_pre = &d_pre[..batch * n_out];
+        if narrow(n_in) {
+            let w = &params[..self.weight_len()];
+            kernel::dot_rows(
+                d_x, n_in, d_pre, n_out, w, n_out, batch, n_out, n_in, epilogue,
+            );
+        } else {
+            let dz = Strided {
+                data: d_pre,
+                rs: n_out,
+                cs: 1,
+            };
+            kernel::gemm_packed(
+                d_x,
+                n_in,
+                dz,
+                &pack.input_grad,
+                batch,
+                n_out,
+                n_in,
+                epilogue,
+            );
+        }
     }
 
     /// `y = f(x W + b)` for `batch` rows; `params` is this layer's `[W | b]`.
@@ -119,17 +344,7 @@ impl Dense {
             true,
             parallelism(threads),
         );
-        // Column sums row by row: contiguous adds that vectorise, unlike a strided sum.
-        super::simd::vectorized(
-            #[inline(always)]
-            || {
-                for row in d_pre.chunks_exact(n_out) {
-                    for (g, d) in d_b.iter_mut().zip(row) {
-                        *g += d;
-                    }
-                }
-            },
-        );
+        column_sums(d_pre, d_b);
     }
 
     /// `dL/dx = dz W^T` (`[batch, in]`, overwritten); `params` is this layer's `[W | b]`.
@@ -151,4 +366,20 @@ impl Dense {
             parallelism(threads),
         );
     }
+}
+
+/// `sums[j] += sum over rows of m[., j]` for row-major `m` with `sums.len()` columns, row by
+/// row: contiguous adds that vectorise, unlike a strided sum.
+fn column_sums(m: &[f32], sums: &mut [f32]) {
+    let width = sums.len();
+    super::simd::vectorized(
+        #[inline(always)]
+        || {
+            for row in m.chunks_exact(width) {
+                for (g, d) in sums.iter_mut().zip(row) {
+                    *g += d;
+                }
+            }
+        },
+    );
 }

@@ -7,11 +7,17 @@
 //! Activations live outside the network, in an [`MlpCache`]: a forward pass fills one, the
 //! backward pass reads it. So one critic can be evaluated on (s, a) and on (s, pi(s)) in the
 //! same update with two caches, and a target network shares nothing with its source.
+//!
+//! The network also keeps its weights packed for the matrix kernels (see `kernel.rs`). Every
+//! way of changing the parameters repacks them: [`ParamsMut`] does when it is dropped, so an
+//! optimiser step costs one packing pass instead of one per product.
+
+use std::ops::{Deref, DerefMut};
 
 use rand::Rng;
 
 use super::activation::Activation;
-use super::dense::Dense;
+use super::dense::{Below, Dense, DensePack};
 use super::error::NnError;
 use super::init::Init;
 
@@ -23,8 +29,47 @@ pub struct Mlp {
     offsets: Vec<usize>,
     params: Vec<f32>,
     grads: Vec<f32>,
+    /// Each layer's weights for the kernels, always in step with `params`.
+    packs: Vec<DensePack>,
+    /// Set by [`Mlp::forward_only`]: the packs hold no input-gradient panels.
+    forward_only: bool,
     /// Threads of a backward pass (dW and dX side by side); 1 = the calling thread only.
     threads: usize,
+}
+
+/// Mutable access to an [`Mlp`]'s parameters; repacks the weights for the kernels when dropped.
+pub struct ParamsMut<'a> {
+    params: &'a mut Vec<f32>,
+    layers: &'a [Dense],
+    offsets: &'a [usize],
+    packs: &'a mut [DensePack],
+}
+
+impl Deref for ParamsMut<'_> {
+    type Target = [f32];
+
+    fn deref(&self) -> &[f32] {
+        self.params
+    }
+}
+
+impl DerefMut for ParamsMut<'_> {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        self.params
+    }
+}
+
+impl Drop for ParamsMut<'_> {
+    fn drop(&mut self) {
+        repack(self.layers, self.offsets, self.params, self.packs);
+    }
+}
+
+/// Rewrites every layer's pack from `params`.
+fn repack(layers: &[Dense], offsets: &[usize], params: &[f32], packs: &mut [DensePack]) {
+    for ((layer, &start), pack) in layers.iter().zip(offsets).zip(packs) {
+        layer.repack(&params[start..start + layer.num_params()], pack);
+    }
 }
 
 impl Mlp {
@@ -64,18 +109,24 @@ impl Mlp {
             offsets.push(total);
             total += layer.num_params();
         }
+        let packs = layers.iter().map(|l| l.new_pack(true)).collect();
         let mut mlp = Self {
             layers,
             offsets,
             params: vec![0.0; total],
             grads: vec![0.0; total],
+            packs,
+            forward_only: false,
             threads: 1,
         };
+        let mut params = mlp.params_mut();
         for l in 0..n_layers {
-            let layer = mlp.layers[l];
-            let range = mlp.layer_range(l);
-            init.fill_layer(&layer, l + 1 == n_layers, &mut mlp.params[range], rng);
+            let layer = params.layers[l];
+            let start = params.offsets[l];
+            let range = start..start + layer.num_params();
+            init.fill_layer(&layer, l + 1 == n_layers, &mut params[range], rng);
         }
+        drop(params);
         Ok(mlp)
     }
 
@@ -132,9 +183,14 @@ impl Mlp {
         &self.params
     }
 
-    /// All parameters, mutable.
-    pub fn params_mut(&mut self) -> &mut [f32] {
-        &mut self.params
+    /// All parameters, mutable (the weights are repacked when the guard is dropped).
+    pub fn params_mut(&mut self) -> ParamsMut<'_> {
+        ParamsMut {
+            params: &mut self.params,
+            layers: &self.layers,
+            offsets: &self.offsets,
+            packs: &mut self.packs,
+        }
     }
 
     /// Accumulated gradients, same layout as [`Mlp::params`].
@@ -147,14 +203,34 @@ impl Mlp {
         &mut self.grads
     }
 
-    /// Parameters and gradients at once, for an optimiser step.
-    pub fn params_and_grads_mut(&mut self) -> (&mut [f32], &[f32]) {
-        (&mut self.params, &self.grads)
+    /// Parameters and gradients at once, for an optimiser step (the weights are repacked
+    /// when the parameter guard is dropped).
+    pub fn params_and_grads_mut(&mut self) -> (ParamsMut<'_>, &[f32]) {
+        let params = ParamsMut {
+            params: &mut self.params,
+            layers: &self.layers,
+            offsets: &self.offsets,
+            packs: &mut self.packs,
+        };
+        (params, &self.grads)
     }
 
     /// Sets all gradients to zero; backward passes add to them, like PyTorch's.
     pub fn zero_grad(&mut self) {
         self.grads.fill(0.0);
+    }
+
+    /// This network for forward passes only (a target network): it keeps no input-gradient
+    /// panels, so each change of its weights costs one packing pass less. Backward passes still
+    /// work, through the portable (slower) path.
+    pub fn forward_only(mut self) -> Self {
+        for (layer, pack) in self.layers.iter().zip(&mut self.packs) {
+            *pack = layer.new_pack(false);
+        }
+        self.forward_only = true;
+        let (layers, offsets, params) = (&self.layers, &self.offsets, &self.params);
+        repack(layers, offsets, params, &mut self.packs);
+        self
     }
 
     /// Threads of a backward pass (default 1). With 2 or more, each layer's weight gradient and
@@ -172,14 +248,14 @@ impl Mlp {
     /// Copies all parameters from `source` (a hard target update).
     pub fn copy_params_from(&mut self, source: &Mlp) -> Result<(), NnError> {
         self.check_same_shape(source)?;
-        self.params.copy_from_slice(&source.params);
+        self.params_mut().copy_from_slice(&source.params);
         Ok(())
     }
 
     /// Polyak (soft) target update: `self = tau * source + (1 - tau) * self`.
     pub fn soft_update_from(&mut self, source: &Mlp, tau: f32) -> Result<(), NnError> {
         self.check_same_shape(source)?;
-        super::flat::polyak_update(&mut self.params, &source.params, tau);
+        super::flat::polyak_update(&mut self.params_mut(), &source.params, tau);
         Ok(())
     }
 
@@ -220,7 +296,7 @@ impl Mlp {
             } else {
                 &before[l - 1][..]
             };
-            layer.forward(params, x, &mut rest[0], batch, 1);
+            layer.forward_packed(params, &self.packs[l], x, &mut rest[0], batch);
         }
         let out = batch * self.out_features();
         &cache.outputs[self.layers.len() - 1][..out]
@@ -255,7 +331,25 @@ impl Mlp {
             &self.layers,
             &self.offsets,
             &self.params,
-            Some(&mut self.grads),
+            &self.packs,
+            Some((&mut self.grads, false)),
+            self.threads,
+            cache,
+            d_output,
+            false,
+        );
+    }
+
+    /// [`Mlp::zero_grad`] then [`Mlp::backward`], in one pass: the gradients are overwritten
+    /// rather than zeroed and added to, which saves two sweeps over them.
+    pub fn backward_fresh(&mut self, cache: &mut MlpCache, d_output: &[f32]) {
+        self.check_cache(cache, cache.batch);
+        backward_pass(
+            &self.layers,
+            &self.offsets,
+            &self.params,
+            &self.packs,
+            Some((&mut self.grads, true)),
             self.threads,
             cache,
             d_output,
@@ -274,7 +368,8 @@ impl Mlp {
             &self.layers,
             &self.offsets,
             &self.params,
-            Some(&mut self.grads),
+            &self.packs,
+            Some((&mut self.grads, false)),
             self.threads,
             cache,
             d_output,
@@ -290,6 +385,7 @@ impl Mlp {
             &self.layers,
             &self.offsets,
             &self.params,
+            &self.packs,
             None,
             self.threads,
             cache,
@@ -319,12 +415,17 @@ impl Mlp {
 
 /// The shared backward loop. A free function so the parameter gradients can be borrowed
 /// mutably while the parameters are read, and so [`Mlp::input_grad`] can take `&Mlp`.
+///
+/// dL/dz of layer `l` lives in `d_z[l % 2]`; the input gradient of layer `l` writes layer
+/// `l - 1`'s dL/dz into the other buffer, with that layer's activation derivative applied in
+/// the same pass.
 #[allow(clippy::too_many_arguments)]
 fn backward_pass<'c>(
     layers: &[Dense],
     offsets: &[usize],
     params: &[f32],
-    mut grads: Option<&mut Vec<f32>>,
+    packs: &[DensePack],
+    mut grads: Option<(&mut Vec<f32>, bool)>,
     threads: usize,
     cache: &'c mut MlpCache,
     d_output: &[f32],
@@ -332,7 +433,8 @@ fn backward_pass<'c>(
 ) -> &'c [f32] {
     let batch = cache.batch;
     let n_layers = layers.len();
-    let n_out = layers[n_layers - 1].out_features;
+    let top = n_layers - 1;
+    let n_out = layers[top].out_features;
     assert!(
         d_output.len() >= batch * n_out,
         "d_output shorter than [batch, out]"
@@ -340,50 +442,68 @@ fn backward_pass<'c>(
     let MlpCache {
         input,
         outputs,
-        d_pre,
-        d_act,
+        d_z,
+        d_input,
+        packed_dz,
         ..
     } = cache;
+    layers[top].backward_activation(&outputs[top], d_output, &mut d_z[top % 2], batch);
     for l in (0..n_layers).rev() {
-        let layer = &layers[l];
+        let (layer, pack) = (&layers[l], &packs[l]);
         let range = offsets[l]..offsets[l] + layer.num_params();
-        // dL/dy of layer l: the caller's for the last layer, else what layer l+1 wrote.
-        let d_y = if l + 1 == n_layers {
-            d_output
+        let [even, odd] = &mut *d_z;
+        let (d_pre, other) = if l % 2 == 0 {
+            (&even[..], odd)
         } else {
-            &d_act[..]
+            (&odd[..], even)
         };
-        layer.backward_activation(&outputs[l], d_y, d_pre, batch);
         let x = if l == 0 {
             &input[..]
         } else {
             &outputs[l - 1][..]
         };
-        let want_dx = l > 0 || want_input_grad;
-        let d_pre = &d_pre[..];
-        match grads.as_deref_mut() {
+        // Where dL/d(input) of this layer goes: the layer below's dL/dz, or the caller's.
+        let d_x = if l > 0 {
+            let below = Below {
+                activation: layers[l - 1].activation,
+                y: &outputs[l - 1],
+            };
+            Some((&mut other[..], Some(below)))
+        } else if want_input_grad {
+            Some((&mut d_input[..], None))
+        } else {
+            None
+        };
+        let p = &params[range.clone()];
+        let param_grads = |g: &mut [f32], overwrite: bool, scratch: &mut [f32]| {
+            layer.param_grads_packed(g, pack, x, d_pre, batch, scratch, overwrite)
+        };
+        let input_grad = |dst: &mut [f32], below: Option<Below<'_>>| {
+            layer.input_grad_packed(p, pack, d_pre, dst, batch, below)
+        };
+        match (grads.as_mut().map(|(g, o)| (&mut g[..], *o)), d_x) {
             // dW and dX of a layer read the same dL/dz and write different buffers: with more
             // than one thread they run side by side, each product on one thread (splitting a
             // 256-wide product itself costs more than it gains).
-            Some(grads) if threads > 1 && want_dx => {
-                let (g, p) = (&mut grads[range.clone()], &params[range]);
+            (Some((grads, overwrite)), Some((dst, below))) if threads > 1 => {
+                let g = &mut grads[range];
                 rayon::join(
-                    || layer.accumulate_param_grads(g, x, d_pre, batch, 1),
-                    || layer.input_grad(p, d_pre, d_act, batch, 1),
+                    || param_grads(g, overwrite, packed_dz),
+                    || input_grad(dst, below),
                 );
             }
-            grads => {
-                if let Some(grads) = grads {
-                    layer.accumulate_param_grads(&mut grads[range.clone()], x, d_pre, batch, 1);
+            (grads, d_x) => {
+                if let Some((grads, overwrite)) = grads {
+                    param_grads(&mut grads[range], overwrite, packed_dz);
                 }
-                if want_dx {
-                    layer.input_grad(&params[range], d_pre, d_act, batch, 1);
+                if let Some((dst, below)) = d_x {
+                    input_grad(dst, below);
                 }
             }
         }
     }
     if want_input_grad {
-        &d_act[..batch * layers[0].in_features]
+        &d_input[..batch * layers[0].in_features]
     } else {
         &[]
     }
@@ -401,10 +521,12 @@ pub struct MlpCache {
     input: Vec<f32>,
     /// Output of each layer after its activation, `[max_batch, width]`.
     outputs: Vec<Vec<f32>>,
-    /// dL/dz of the layer being back-propagated, `[max_batch, max width]`.
-    d_pre: Vec<f32>,
-    /// dL/dy passed down to the layer below, `[max_batch, max width]`.
-    d_act: Vec<f32>,
+    /// dL/dz of the layers being back-propagated, alternating, `[max_batch, max width]` each.
+    d_z: [Vec<f32>; 2],
+    /// dL/d(input), `[max_batch, in]`.
+    d_input: Vec<f32>,
+    /// dL/dz packed for a weight-gradient product.
+    packed_dz: super::kernel::Aligned,
 }
 
 impl MlpCache {
@@ -418,8 +540,9 @@ impl MlpCache {
                 .iter()
                 .map(|&s| vec![0.0; max_batch * s])
                 .collect(),
-            d_pre: vec![0.0; max_batch * widest],
-            d_act: vec![0.0; max_batch * widest],
+            d_z: [vec![0.0; max_batch * widest], vec![0.0; max_batch * widest]],
+            d_input: vec![0.0; max_batch * sizes[0]],
+            packed_dz: super::kernel::Aligned::zeros(super::kernel::packed_len(max_batch, widest)),
             sizes,
             max_batch,
             batch: 0,
@@ -444,7 +567,7 @@ impl MlpCache {
     /// dL/d(input) from the last [`Mlp::input_grad`] or [`Mlp::backward_with_input_grad`],
     /// `[batch, in]`, for callers that need it after the call's borrow has ended.
     pub fn input_gradient(&self) -> &[f32] {
-        &self.d_act[..self.batch * self.sizes[0]]
+        &self.d_input[..self.batch * self.sizes[0]]
     }
 
     /// The network output from the last forward pass, `[batch, out]`.

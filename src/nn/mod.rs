@@ -6,11 +6,12 @@
 //!   gradient vector, so optimiser steps, target updates and clipping are flat loops.
 //! - Activations live in an [`MlpCache`], outside the network, so one network can be run
 //!   several times per update and target networks share nothing.
-//! - Matrix products go through the `gemm` crate on strided row-major views (no transposed
-//!   copies); weights are stored `[in, out]` (see [`Dense`] for why).
-//! - After buffers are built, forward, backward and Adam allocate nothing themselves; the
-//!   only allocations are the per-call packing scratch of `gemm`'s general kernel (see
-//!   `tests/nn_alloc.rs`).
+//! - Matrix products run on AVX-512 kernels of our own (`kernel.rs`): the weights are packed
+//!   once per change rather than once per product, and bias, ReLU and activation derivatives
+//!   are applied as results are stored. Without AVX-512 they go through the `gemm` crate on
+//!   strided row-major views. Weights are stored `[in, out]` (see [`Dense`] for why).
+//! - After buffers are built, forward, backward and Adam allocate nothing (without AVX-512,
+//!   except the per-call packing scratch of `gemm`'s general kernel; see `tests/nn_alloc.rs`).
 //! - Every gradient is checked against finite differences in `tests/nn_gradcheck.rs`.
 //!
 //! One DDPG-style update, critic then actor through the critic:
@@ -39,8 +40,11 @@
 //! let q = critic.forward(&mut critic_cache, &obs_act, batch);
 //! let d_q: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / batch as f32).collect();
 //! critic.backward(&mut critic_cache, &d_q);
-//! let (p, g) = critic.params_and_grads_mut();
-//! critic_opt.step(p, g);
+//! {
+//!     // The weights are repacked for the kernels when `p` goes out of scope.
+//!     let (mut p, g) = critic.params_and_grads_mut();
+//!     critic_opt.step(&mut p, g);
+//! }
 //!
 //! // Actor: maximise mean Q(s, pi(s)); back-propagate through the critic without its
 //! // weight gradients, take dL/da from the critic's input gradient.
@@ -57,8 +61,9 @@
 //! let d_a: Vec<f32> = d_input.chunks(obs_dim + act_dim).flat_map(|row| row[obs_dim..].to_vec()).collect();
 //! actor.zero_grad();
 //! actor.backward(&mut actor_cache, &d_a);
-//! let (p, g) = actor.params_and_grads_mut();
-//! actor_opt.step(p, g);
+//! let (mut p, g) = actor.params_and_grads_mut();
+//! actor_opt.step(&mut p, g);
+//! drop(p);
 //! # Ok(())
 //! # }
 //! ```
@@ -71,6 +76,7 @@ mod error;
 mod flat;
 mod gemm;
 mod init;
+mod kernel;
 mod mlp;
 pub mod safetensors;
 mod simd;
@@ -81,4 +87,4 @@ pub use dense::Dense;
 pub use error::NnError;
 pub use flat::{clip_grad_norm, clip_grad_norm_many, grad_norm, polyak_update};
 pub use init::{Init, orthogonal};
-pub use mlp::{Mlp, MlpCache};
+pub use mlp::{Mlp, MlpCache, ParamsMut};
