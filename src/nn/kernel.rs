@@ -169,7 +169,7 @@ pub(crate) fn pack_rows(
     ld: usize,
     k: usize,
     n: usize,
-    mut col_sums: Option<&mut [f32]>,
+    col_sums: Option<&mut [f32]>,
 ) {
     assert!(
         dst.len() >= packed_len(k, n),
@@ -182,26 +182,51 @@ pub(crate) fn pack_rows(
     if let Some(s) = col_sums.as_deref() {
         assert!(s.len() >= n, "pack_rows: column sums too short");
     }
-    super::simd::vectorized(
-        #[inline(always)]
-        || {
-            for j in 0..n.div_ceil(NR) {
-                let (w, c0) = (panel_width(n, j), j * NR);
-                let valid = w.min(n - c0);
-                let panel = &mut dst[c0 * k..c0 * k + w * k];
-                for (p, out) in panel.chunks_exact_mut(w).enumerate() {
-                    let row = &src[p * ld + c0..p * ld + c0 + valid];
-                    out[..valid].copy_from_slice(row);
-                    out[valid..].fill(0.0);
-                    if let Some(sums) = col_sums.as_deref_mut() {
-                        for (s, x) in sums[c0..c0 + valid].iter_mut().zip(row) {
-                            *s += x;
-                        }
-                    }
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: AVX-512F is present (callers check `available`); loads are masked to the first
+    // `n` columns of the first `k` rows of `src`, stores go inside the panels, all inside the
+    // slices by the assertions above.
+    unsafe {
+        pack_rows_avx512(dst, src, ld, k, n, col_sums)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_rows_avx512(
+    dst: &mut [f32],
+    src: &[f32],
+    ld: usize,
+    k: usize,
+    n: usize,
+    mut col_sums: Option<&mut [f32]>,
+) {
+    // SAFETY: see `pack_rows`.
+    unsafe {
+        for j in 0..n.div_ceil(NR) {
+            let (w, c0) = (panel_width(n, j), j * NR);
+            for v in 0..w / 16 {
+                let c = c0 + 16 * v;
+                let mask = lane_mask(n - c);
+                let out = dst.as_mut_ptr().add(c0 * k + 16 * v);
+                let from = src.as_ptr().add(c);
+                // One vector of sums per 16 columns, added row by row like a scalar loop.
+                let sums = col_sums.as_deref_mut().map(|s| s.as_mut_ptr().add(c));
+                let mut sum = match sums {
+                    Some(s) => _mm512_maskz_loadu_ps(mask, s),
+                    None => _mm512_setzero_ps(),
+                };
+                for p in 0..k {
+                    let x = _mm512_maskz_loadu_ps(mask, from.add(p * ld));
+                    _mm512_storeu_ps(out.add(p * w), x);
+                    sum = _mm512_add_ps(sum, x);
+                }
+                if let Some(s) = sums {
+                    _mm512_mask_storeu_ps(s, mask, sum);
                 }
             }
-        },
-    );
+        }
+    }
 }
 
 /// Packs the transpose, `B[p, c] = src[c * ld + p]` (`B` is `k x n`, `src` is `n x k`
@@ -904,6 +929,9 @@ mod tests {
 
     #[test]
     fn column_sums_come_with_the_packing() {
+        if !available() {
+            return;
+        }
         let (k, n) = (9, 40);
         let b = filled(k * n, 8);
         let mut sums = vec![1.0; n];
