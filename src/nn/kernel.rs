@@ -502,6 +502,10 @@ struct Out<'a> {
 #[cfg(target_arch = "x86_64")]
 impl Out<'_> {
     /// Stores a tile whose top-left element is `(row0, col0)`, masked to the first `n` columns.
+    ///
+    /// The epilogue is chosen once per tile and each arm is its own short loop: with the choice
+    /// inside the loop, LLVM did not unroll it and kept the accumulators in memory (a 1.8 KB
+    /// memset per tile, 3% of an update).
     #[inline(always)]
     unsafe fn store<const R: usize, const V: usize>(
         &self,
@@ -510,38 +514,62 @@ impl Out<'_> {
         col0: usize,
     ) {
         // SAFETY: the caller guarantees rows `row0..row0 + R` of `C` (and of the epilogue's
-        // `y`) and bias entries below `n` are in bounds; lanes past `n` are masked off.
+        // `y`) and bias entries below `n` are in bounds; lanes past `n` are masked off, and a
+        // vector wholly past `n` has an empty mask (a no-op store).
         unsafe {
             let zero = _mm512_setzero_ps();
+            let bias = |b: &[f32], mask, col| _mm512_maskz_loadu_ps(mask, b.as_ptr().add(col));
+            let y_at = |y: &[f32], ld, mask, row, col| {
+                _mm512_maskz_loadu_ps(mask, y.as_ptr().add(row * ld + col))
+            };
+            match self.epilogue {
+                Epilogue::Store => self.each(acc, row0, col0, |x, _, _, _| x),
+                Epilogue::Accumulate => {
+                    self.each(acc, row0, col0, |x, dst, mask, _| {
+                        _mm512_add_ps(_mm512_maskz_loadu_ps(mask, dst), x)
+                    })
+                }
+                Epilogue::Bias(b) => {
+                    self.each(acc, row0, col0, |x, _, mask, (_, col)| {
+                        _mm512_add_ps(x, bias(b, mask, col))
+                    })
+                }
+                Epilogue::BiasRelu(b) => self.each(acc, row0, col0, |x, _, mask, (_, col)| {
+                    _mm512_max_ps(_mm512_add_ps(x, bias(b, mask, col)), zero)
+                }),
+                Epilogue::ReluGrad { y, ld } => {
+                    self.each(acc, row0, col0, |x, _, mask, (row, col)| {
+                        let y = y_at(y, ld, mask, row, col);
+                        _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(y, zero), x)
+                    })
+                }
+                Epilogue::TanhGrad { y, ld } => {
+                    self.each(acc, row0, col0, |x, _, mask, (row, col)| {
+                        let y = y_at(y, ld, mask, row, col);
+                        _mm512_mul_ps(x, _mm512_fnmadd_ps(y, y, _mm512_set1_ps(1.0)))
+                    })
+                }
+            }
+        }
+    }
+
+    /// Stores `f(x, dst, mask, (row, col))` for every vector `x` of the tile.
+    #[inline(always)]
+    unsafe fn each<const R: usize, const V: usize>(
+        &self,
+        acc: [[__m512; V]; R],
+        row0: usize,
+        col0: usize,
+        f: impl Fn(__m512, *mut f32, u16, (usize, usize)) -> __m512,
+    ) {
+        // SAFETY: see `store`.
+        unsafe {
             for (r, acc_r) in acc.iter().enumerate() {
-                let row = row0 + r;
                 for (v, &x) in acc_r.iter().enumerate() {
-                    let col = col0 + 16 * v;
-                    if col >= self.n {
-                        break;
-                    }
-                    let mask = lane_mask(self.n - col);
+                    let (row, col) = (row0 + r, col0 + 16 * v);
+                    let mask = lane_mask(self.n.saturating_sub(col));
                     let dst = self.c.add(row * self.ldc + col);
-                    let y = match self.epilogue {
-                        Epilogue::Store => x,
-                        Epilogue::Accumulate => _mm512_add_ps(_mm512_maskz_loadu_ps(mask, dst), x),
-                        Epilogue::Bias(b) => {
-                            _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask, b.as_ptr().add(col)))
-                        }
-                        Epilogue::BiasRelu(b) => _mm512_max_ps(
-                            _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask, b.as_ptr().add(col))),
-                            zero,
-                        ),
-                        Epilogue::ReluGrad { y, ld } => {
-                            let y = _mm512_maskz_loadu_ps(mask, y.as_ptr().add(row * ld + col));
-                            _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(y, zero), x)
-                        }
-                        Epilogue::TanhGrad { y, ld } => {
-                            let y = _mm512_maskz_loadu_ps(mask, y.as_ptr().add(row * ld + col));
-                            _mm512_mul_ps(x, _mm512_fnmadd_ps(y, y, _mm512_set1_ps(1.0)))
-                        }
-                    };
-                    _mm512_mask_storeu_ps(dst, mask, y);
+                    _mm512_mask_storeu_ps(dst, mask, f(x, dst, mask, (row, col)));
                 }
             }
         }
