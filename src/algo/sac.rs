@@ -550,18 +550,31 @@ impl Sac {
                 value_target.soft_update_from(value, c.tau as f32)?;
             }
         }
-        self.actor_opt.set_learning_rate(lr);
-        {
-            let (mut params, grads) = self.actor.params_and_grads_mut();
-            self.actor_opt.step(&mut params, grads);
-        }
-
-        if self.value.is_none() && gradient_step.is_multiple_of(u64::from(c.target_update_interval))
-        {
-            for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
-                target.soft_update_from(critic, c.tau as f32)?;
-            }
-        }
+        // The actor's step and the target updates share nothing (the targets follow the
+        // critics), so with a pool they run side by side: each is an optimiser or Polyak sweep
+        // plus a repacking of the weights.
+        let polyak = self.value.is_none()
+            && gradient_step.is_multiple_of(u64::from(c.target_update_interval));
+        let tau = c.tau as f32;
+        let (actor, actor_opt) = (&mut self.actor, &mut self.actor_opt);
+        let (targets, critics) = (&mut self.critic_targets, &self.critics);
+        let ((), targets_updated) = join(
+            self.pool.is_some(),
+            || {
+                actor_opt.set_learning_rate(lr);
+                let (mut params, grads) = actor.params_and_grads_mut();
+                actor_opt.step(&mut params, grads);
+            },
+            || {
+                if polyak {
+                    for (target, critic) in targets.iter_mut().zip(critics) {
+                        target.soft_update_from(critic, tau)?;
+                    }
+                }
+                Ok::<(), crate::nn::NnError>(())
+            },
+        );
+        targets_updated?;
         Ok(())
     }
 
