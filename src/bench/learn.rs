@@ -8,7 +8,7 @@ use serde_json::json;
 
 use crate::algo::sac::Sac;
 use crate::algo::{Algo, LearnerSpec, VecSink};
-use crate::nn::bench::{GemmBench, gemm_rate};
+use crate::nn::bench::{GemmBench, gemm_rate, kernel_rate};
 
 /// Timing of one SAC update configuration.
 #[derive(Debug, Clone, Serialize)]
@@ -28,7 +28,8 @@ pub struct SacUpdateBench {
     pub flops: f64,
     /// GFLOP/s implied by the median time.
     pub gflops: f64,
-    /// That rate as a fraction of the single-core GEMM rate measured in this run.
+    /// That rate as a fraction of the best single-core GEMM rate measured in this run (the
+    /// `gemm` crate's or dojo's kernel's, whichever is higher).
     pub fraction_of_gemm: f64,
 }
 
@@ -46,8 +47,11 @@ pub struct PpoRunBench {
 /// `dojo bench learn`: the GEMM rate, SAC update timings and PPO throughput.
 #[derive(Debug, Clone, Serialize)]
 pub struct LearnBench {
-    /// Single-core f32 GEMM rate on 256x256x256 products.
+    /// Single-core f32 GEMM rate on 256x256x256 products through the `gemm` crate.
     pub gemm: GemmBench,
+    /// The same through dojo's AVX-512 kernel with the right operand packed, as the layers
+    /// run it (absent without AVX-512).
+    pub kernel: Option<GemmBench>,
     /// SAC updates at 256x256 / batch 256 and 64x64 / batch 64 (and with threads where asked).
     pub sac_updates: Vec<SacUpdateBench>,
     /// PPO on Pendulum-v1 with the zoo settings, 100k steps.
@@ -153,13 +157,18 @@ fn sac_update(
 /// Runs the learner benchmark, spending about `measure` per figure.
 pub fn run(measure: Duration, threads: &[usize]) -> anyhow::Result<LearnBench> {
     let gemm = gemm_rate(256, 1, measure);
+    let kernel = kernel_rate(256, measure);
+    let best = kernel
+        .as_ref()
+        .map_or(gemm.gflops, |k| k.gflops.max(gemm.gflops));
     let mut sac_updates = Vec::new();
     for &t in threads {
-        sac_updates.push(sac_update(&[256, 256], 256, t, measure, gemm.gflops)?);
+        sac_updates.push(sac_update(&[256, 256], 256, t, measure, best)?);
     }
-    sac_updates.push(sac_update(&[64, 64], 64, 1, measure, gemm.gflops)?);
+    sac_updates.push(sac_update(&[64, 64], 64, 1, measure, best)?);
     Ok(LearnBench {
         gemm,
+        kernel,
         sac_updates,
         ppo_pendulum: ppo_pendulum()?,
     })

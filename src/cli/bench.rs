@@ -81,10 +81,19 @@ pub fn run(what: Bench) -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string(&figures)?);
                 return Ok(());
             }
-            println!("GEMM 256^3, one core: {:.1} GFLOP/s", figures.gemm.gflops);
+            println!(
+                "GEMM 256^3, one core, gemm crate: {:.1} GFLOP/s",
+                figures.gemm.gflops
+            );
+            if let Some(kernel) = &figures.kernel {
+                println!(
+                    "GEMM 256^3, one core, dojo kernel (packed weights): {:.1} GFLOP/s",
+                    kernel.gflops
+                );
+            }
             for u in &figures.sac_updates {
                 println!(
-                    "SAC update {:?} batch {} threads {}: {:.3} ms, {:.1} GFLOP/s ({:.0}% of GEMM)",
+                    "SAC update {:?} batch {} threads {}: {:.3} ms, {:.1} GFLOP/s ({:.0}% of the best GEMM)",
                     u.net_arch,
                     u.batch_size,
                     u.threads,

@@ -113,7 +113,39 @@ fn time_per_call(measure: Duration, mut f: impl FnMut()) -> Timing {
     }
 }
 
-/// The rate of `size^3` f32 products through the same gemm path the layers use.
+/// The rate of `size^3` f32 products through dojo's AVX-512 kernel as the layers use it (the
+/// right operand packed once, outside the timing), or `None` without AVX-512.
+pub fn kernel_rate(size: usize, measure: Duration) -> Option<GemmBench> {
+    if !super::kernel::available() {
+        return None;
+    }
+    let a: Vec<f32> = (0..size * size).map(|i| (i % 7) as f32 * 0.1).collect();
+    let b: Vec<f32> = (0..size * size).map(|i| (i % 5) as f32 * 0.1).collect();
+    let mut packed = super::kernel::Aligned::zeros(super::kernel::packed_len(size, size));
+    super::kernel::pack_rows(&mut packed, &b, size, size, size, None);
+    let mut c = vec![0.0f32; size * size];
+    let timing = time_per_call(measure, || {
+        let a = super::kernel::Strided {
+            data: black_box(&a),
+            rs: size,
+            cs: 1,
+        };
+        let epilogue = super::kernel::Epilogue::Store;
+        super::kernel::gemm_packed(&mut c, size, a, &packed, size, size, size, epilogue);
+        black_box(&mut c);
+    });
+    let flops = 2.0 * (size as f64).powi(3);
+    Some(GemmBench {
+        size,
+        threads: 1,
+        us: timing.median * 1e6,
+        gflops: flops / timing.median / 1e9,
+        gflops_best: flops / timing.min / 1e9,
+    })
+}
+
+/// The rate of `size^3` f32 products through the `gemm` crate (the layers' path without
+/// AVX-512).
 pub fn gemm_rate(size: usize, threads: usize, measure: Duration) -> GemmBench {
     let a: Vec<f32> = (0..size * size).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..size * size).map(|i| (i % 5) as f32 * 0.1).collect();

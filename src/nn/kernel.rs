@@ -524,16 +524,12 @@ impl Out<'_> {
             };
             match self.epilogue {
                 Epilogue::Store => self.each(acc, row0, col0, |x, _, _, _| x),
-                Epilogue::Accumulate => {
-                    self.each(acc, row0, col0, |x, dst, mask, _| {
-                        _mm512_add_ps(_mm512_maskz_loadu_ps(mask, dst), x)
-                    })
-                }
-                Epilogue::Bias(b) => {
-                    self.each(acc, row0, col0, |x, _, mask, (_, col)| {
-                        _mm512_add_ps(x, bias(b, mask, col))
-                    })
-                }
+                Epilogue::Accumulate => self.each(acc, row0, col0, |x, dst, mask, _| {
+                    _mm512_add_ps(_mm512_maskz_loadu_ps(mask, dst), x)
+                }),
+                Epilogue::Bias(b) => self.each(acc, row0, col0, |x, _, mask, (_, col)| {
+                    _mm512_add_ps(x, bias(b, mask, col))
+                }),
                 Epilogue::BiasRelu(b) => self.each(acc, row0, col0, |x, _, mask, (_, col)| {
                     _mm512_max_ps(_mm512_add_ps(x, bias(b, mask, col)), zero)
                 }),
