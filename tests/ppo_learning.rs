@@ -197,11 +197,56 @@ fn bad_configurations_are_named() {
         let msg = build_err(&[(name, value.clone())]);
         assert!(msg.contains(name), "{name} = {value}: {msg}");
     }
-    let msg = build_err(&[("target_kl", json!(0.01))]);
-    assert!(
-        msg.contains("target_kl") && msg.contains("kl_target"),
-        "{msg}"
-    );
+    let msg = build_err(&[("target_kl", json!(0.0))]);
+    assert!(msg.contains("target_kl"), "{msg}");
+}
+
+/// The exported policy (safetensors bytes) of a PPO learner after `rollouts` units on
+/// Pendulum, and the last update's statistics.
+fn after_rollouts(
+    extra: &[(&str, serde_json::Value)],
+    rollouts: usize,
+) -> (Vec<u8>, std::collections::BTreeMap<String, f64>) {
+    let mut hp = vec![
+        ("n_envs", json!(2)),
+        ("n_steps", json!(100)),
+        ("batch_size", json!(50)),
+        ("n_epochs", json!(10)),
+    ];
+    hp.extend(extra.iter().cloned());
+    let mut learner = Ppo::new(spec("Pendulum-v1", 10_000, 3, &hp)).expect("build");
+    let mut sink = VecSink::default();
+    for _ in 0..rollouts {
+        learner.step(&mut sink).expect("step");
+    }
+    let (policy, _) = learner.policy().export().expect("export");
+    let last = sink
+        .0
+        .last()
+        .expect("a 200-step episode ended")
+        .losses
+        .clone();
+    (policy, last)
+}
+
+#[test]
+fn target_kl_stops_an_update_at_the_first_minibatch_too_far_from_the_rollout_policy() {
+    let (free, free_stats) = after_rollouts(&[], 2);
+    assert_eq!(free_stats["losses/epochs"], 10.0);
+    // Never reached: the same run, bit for bit.
+    let (loose, loose_stats) = after_rollouts(&[("target_kl", json!(10.0))], 2);
+    assert_eq!(loose, free);
+    assert_eq!(loose_stats["losses/epochs"], 10.0);
+    // Reached at once: the first minibatch (KL exactly 0) is applied, the second is not, so
+    // every update stops in its first epoch and the policy moves less.
+    let (tight, tight_stats) = after_rollouts(&[("target_kl", json!(1e-8))], 2);
+    assert_eq!(tight_stats["losses/epochs"], 1.0);
+    assert_ne!(tight, free);
+    // A moderate target stops somewhere in between.
+    let (_, mid_stats) = after_rollouts(&[("target_kl", json!(0.002))], 2);
+    let epochs = mid_stats["losses/epochs"];
+    println!("target_kl 0.002: {epochs} epochs of 10 in the second update");
+    assert!(epochs > 1.0 && epochs < 10.0, "{epochs}");
 }
 
 /// N rollouts, checkpoint, restore, M more must equal N + M straight through, in every tensor

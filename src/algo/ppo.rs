@@ -15,7 +15,9 @@
 //! the value prediction optionally clipped around its rollout value (SB3's `clip_range_vf`),
 //! the gradient of all three networks' parameters clipped to `max_grad_norm` jointly, one Adam
 //! (eps 1e-5) step per minibatch. `r = pi(a|s) / pi_old(a|s)`, with log-probabilities summed
-//! over action dimensions, and advantages normalised per minibatch as SB3 does.
+//! over action dimensions, and advantages normalised per minibatch as SB3 does. With
+//! `target_kl`, the update stops at the first minibatch whose approximate KL exceeds
+//! `1.5 * target_kl`, without applying it (SB3's early stopping).
 //!
 //! Actions live in the policy's space `[-1, 1]` as for every dojo learner: the Gaussian's sample
 //! is stored unclipped (its log-probability is what the ratio needs) and clipped to `[-1, 1]`
@@ -102,9 +104,13 @@ pub struct PpoConfig {
     /// Default 0.5.
     pub max_grad_norm: f64,
     /// Target KL of the adaptive-KL-penalty objective (the paper's d_targ, e.g. 0.01), in
-    /// [1e-8, 10]; null (the default) uses the clipped objective. Not SB3's `target_kl`, which
-    /// stops epochs early.
+    /// [1e-8, 10]; null (the default) uses the clipped objective. Not `target_kl`.
     pub kl_target: Option<f64>,
+    /// SB3's early stopping, in [1e-8, 10]: the first minibatch whose approximate KL from the
+    /// rollout's policy exceeds `1.5 * target_kl` is not applied, and the update of that
+    /// rollout ends there. Null (the default) runs every epoch.
+    #[serde(default)]
+    pub target_kl: Option<f64>,
     /// Initial KL penalty coefficient beta, in [1e-8, 1e6], halved after an update whose KL is
     /// below `kl_target / 1.5` and doubled when above `1.5 * kl_target`. Default 1.
     pub kl_beta: f64,
@@ -141,6 +147,7 @@ impl Default for PpoConfig {
             clip_range_vf: None,
             max_grad_norm: 0.5,
             kl_target: None,
+            target_kl: None,
             kl_beta: 1.0,
             n_envs: 1,
             net_arch: vec![64, 64],
@@ -212,6 +219,9 @@ impl Config for PpoConfig {
         check_range::<Self, f64>("max_grad_norm", self.max_grad_norm, 1e-8, 1e6)?;
         if let Some(target) = self.kl_target {
             check_range::<Self, f64>("kl_target", target, 1e-8, 10.0)?;
+        }
+        if let Some(target) = self.target_kl {
+            check_range::<Self, f64>("target_kl", target, 1e-8, 10.0)?;
         }
         check_range::<Self, f64>("kl_beta", self.kl_beta, 1e-8, 1e6)?;
         check_range::<Self, f64>("log_std_init", self.log_std_init, -20.0, 5.0)?;
@@ -358,6 +368,8 @@ struct UpdateStats {
     clip_range: Option<f64>,
     kl_beta: Option<f64>,
     std: f64,
+    /// Epochs begun (fewer than `n_epochs` when `target_kl` stopped the update).
+    epochs: u32,
 }
 
 impl UpdateStats {
@@ -384,6 +396,7 @@ impl UpdateStats {
         if let Some(b) = self.kl_beta {
             put("losses/kl_beta", b);
         }
+        put("losses/epochs", f64::from(self.epochs));
         m
     }
 }
@@ -637,10 +650,13 @@ impl Ppo {
         let step = self.progress.total_steps;
         let s = &mut self.scratch;
         let mut sums = UpdateStats::default();
-        let mut last_epoch_kl = 0.0;
-        for _epoch in 0..c.n_epochs {
+        // Minibatches seen (their statistics count even when `target_kl` stops at one, as in
+        // SB3), and the KL summed over those of the last epoch.
+        let (mut seen, mut epoch_kl, mut epoch_seen) = (0usize, 0.0, 0usize);
+        'epochs: for _epoch in 0..c.n_epochs {
+            sums.epochs += 1;
             self.buffer.shuffle(&mut self.rng);
-            last_epoch_kl = 0.0;
+            (epoch_kl, epoch_seen) = (0.0, 0);
             for k in 0..n_minibatches {
                 let b = self.buffer.minibatch(k, bs, &mut s.batch);
                 if c.normalize_advantage && b > 1 {
@@ -664,6 +680,18 @@ impl Ppo {
                     vf_coef,
                     &mut s.d_value,
                 );
+                sums.policy_loss += finite("policy_loss", pl.policy_loss, step)?;
+                sums.value_loss += finite("value_loss", value_loss, step)?;
+                sums.entropy += pl.entropy;
+                sums.approx_kl += pl.approx_kl;
+                sums.clip_fraction += pl.clip_fraction;
+                sums.loss += pl.loss + f64::from(vf_coef) * value_loss;
+                seen += 1;
+                epoch_kl += pl.approx_kl;
+                epoch_seen += 1;
+                if c.target_kl.is_some_and(|t| pl.approx_kl > 1.5 * t) {
+                    break 'epochs;
+                }
                 clip_grad_norm_many(
                     &mut [
                         self.policy.grads_mut(),
@@ -681,17 +709,10 @@ impl Ppo {
                     let (mut p, g) = self.value.params_and_grads_mut();
                     self.value_opt.step(&mut p, g);
                 }
-
-                sums.policy_loss += finite("policy_loss", pl.policy_loss, step)?;
-                sums.value_loss += finite("value_loss", value_loss, step)?;
-                sums.entropy += pl.entropy;
-                sums.approx_kl += pl.approx_kl;
-                sums.clip_fraction += pl.clip_fraction;
-                sums.loss += pl.loss + f64::from(vf_coef) * value_loss;
-                last_epoch_kl += pl.approx_kl / n_minibatches as f64;
             }
         }
         // The paper's adaptive penalty: compare the KL this update reached with the target.
+        let last_epoch_kl = epoch_kl / epoch_seen.max(1) as f64;
         if let Some(target) = c.kl_target {
             let beta = &mut self.progress.kl_beta;
             if last_epoch_kl < target / 1.5 {
@@ -701,7 +722,7 @@ impl Ppo {
             }
         }
         self.progress.n_updates += 1;
-        let count = f64::from(c.n_epochs) * n_minibatches as f64;
+        let count = seen.max(1) as f64;
         Ok(UpdateStats {
             policy_loss: sums.policy_loss / count,
             value_loss: sums.value_loss / count,
@@ -718,6 +739,7 @@ impl Ppo {
             kl_beta: c.kl_target.map(|_| self.progress.kl_beta),
             std: self.log_std.iter().map(|l| f64::from(l.exp())).sum::<f64>()
                 / self.log_std.len() as f64,
+            epochs: sums.epochs,
         })
     }
 
