@@ -119,11 +119,9 @@ pub fn kernel_rate(size: usize, measure: Duration) -> Option<GemmBench> {
     if !super::kernel::available() {
         return None;
     }
-    let a: Vec<f32> = (0..size * size).map(|i| (i % 7) as f32 * 0.1).collect();
-    let b: Vec<f32> = (0..size * size).map(|i| (i % 5) as f32 * 0.1).collect();
+    let (a, b, mut c) = square_operands(size);
     let mut packed = super::kernel::Aligned::zeros(super::kernel::packed_len(size, size));
     super::kernel::pack_rows(&mut packed, &b, size, size, size, None);
-    let mut c = vec![0.0f32; size * size];
     let timing = time_per_call(measure, || {
         let a = super::kernel::Strided {
             data: black_box(&a),
@@ -134,22 +132,13 @@ pub fn kernel_rate(size: usize, measure: Duration) -> Option<GemmBench> {
         super::kernel::gemm_packed(&mut c, size, a, &packed, size, size, size, epilogue);
         black_box(&mut c);
     });
-    let flops = 2.0 * (size as f64).powi(3);
-    Some(GemmBench {
-        size,
-        threads: 1,
-        us: timing.median * 1e6,
-        gflops: flops / timing.median / 1e9,
-        gflops_best: flops / timing.min / 1e9,
-    })
+    Some(square_product_bench(size, 1, timing))
 }
 
 /// The rate of `size^3` f32 products through the `gemm` crate (the layers' path without
 /// AVX-512).
 pub fn gemm_rate(size: usize, threads: usize, measure: Duration) -> GemmBench {
-    let a: Vec<f32> = (0..size * size).map(|i| (i % 7) as f32 * 0.1).collect();
-    let b: Vec<f32> = (0..size * size).map(|i| (i % 5) as f32 * 0.1).collect();
-    let mut c = vec![0.0f32; size * size];
+    let (a, b, mut c) = square_operands(size);
     let timing = time_per_call(measure, || {
         matmul(
             &mut c,
@@ -160,6 +149,18 @@ pub fn gemm_rate(size: usize, threads: usize, measure: Duration) -> GemmBench {
         );
         black_box(&mut c);
     });
+    square_product_bench(size, threads, timing)
+}
+
+/// Two `size x size` operands and a result buffer for the GEMM rates.
+fn square_operands(size: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let a = (0..size * size).map(|i| (i % 7) as f32 * 0.1).collect();
+    let b = (0..size * size).map(|i| (i % 5) as f32 * 0.1).collect();
+    (a, b, vec![0.0; size * size])
+}
+
+/// The figures of a timed `size^3` product (`2 size^3` FLOPs).
+fn square_product_bench(size: usize, threads: usize, timing: Timing) -> GemmBench {
     let flops = 2.0 * (size as f64).powi(3);
     GemmBench {
         size,

@@ -193,23 +193,25 @@ impl Dense {
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let grads = &mut grads[..self.num_params()];
-        if !pack.ready() || narrow(n_out) {
+        if !pack.ready() {
             if overwrite {
                 grads.fill(0.0);
             }
-            if !pack.ready() {
-                return self.accumulate_param_grads(grads, input, d_pre, batch, 1);
-            }
+            return self.accumulate_param_grads(grads, input, d_pre, batch, 1);
         }
         let (d_w, d_b) = grads.split_at_mut(self.weight_len());
         let d_pre = &d_pre[..batch * n_out];
+        if overwrite {
+            d_b.fill(0.0);
+        }
         if narrow(n_out) {
+            // The dot-product path only adds.
+            if overwrite {
+                d_w.fill(0.0);
+            }
             kernel::weight_grad_narrow(d_w, input, n_in, d_pre, n_out, batch, n_in, n_out);
             column_sums(d_pre, d_b);
         } else {
-            if overwrite {
-                d_b.fill(0.0);
-            }
             // The bias gradient is summed while dz is packed, which reads it anyway.
             kernel::pack_rows(scratch, d_pre, n_out, batch, n_out, Some(d_b));
             let x = Strided {

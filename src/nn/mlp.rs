@@ -326,35 +326,13 @@ impl Mlp {
     ///
     /// If `cache` was made for another shape or `d_output` is shorter than `[batch, out]`.
     pub fn backward(&mut self, cache: &mut MlpCache, d_output: &[f32]) {
-        self.check_cache(cache, cache.batch);
-        backward_pass(
-            &self.layers,
-            &self.offsets,
-            &self.params,
-            &self.packs,
-            Some((&mut self.grads, false)),
-            self.threads,
-            cache,
-            d_output,
-            false,
-        );
+        self.backward_into_grads(cache, d_output, false, false);
     }
 
     /// [`Mlp::zero_grad`] then [`Mlp::backward`], in one pass: the gradients are overwritten
     /// rather than zeroed and added to, which saves two sweeps over them.
     pub fn backward_fresh(&mut self, cache: &mut MlpCache, d_output: &[f32]) {
-        self.check_cache(cache, cache.batch);
-        backward_pass(
-            &self.layers,
-            &self.offsets,
-            &self.params,
-            &self.packs,
-            Some((&mut self.grads, true)),
-            self.threads,
-            cache,
-            d_output,
-            false,
-        );
+        self.backward_into_grads(cache, d_output, true, false);
     }
 
     /// As [`Mlp::backward`], and also returns dL/d(input) (`[batch, in]`).
@@ -363,17 +341,29 @@ impl Mlp {
         cache: &'c mut MlpCache,
         d_output: &[f32],
     ) -> &'c [f32] {
+        self.backward_into_grads(cache, d_output, false, true)
+    }
+
+    /// The backward passes that write [`Mlp::grads`]: overwriting or adding to them, with
+    /// or without the input gradient.
+    fn backward_into_grads<'c>(
+        &mut self,
+        cache: &'c mut MlpCache,
+        d_output: &[f32],
+        overwrite: bool,
+        want_input_grad: bool,
+    ) -> &'c [f32] {
         self.check_cache(cache, cache.batch);
         backward_pass(
             &self.layers,
             &self.offsets,
             &self.params,
             &self.packs,
-            Some((&mut self.grads, false)),
+            Some((&mut self.grads, overwrite)),
             self.threads,
             cache,
             d_output,
-            true,
+            want_input_grad,
         )
     }
 
