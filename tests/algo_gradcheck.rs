@@ -122,6 +122,7 @@ fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
         let (mut q_in, mut min_q, mut argmin) =
             (vec![0.0; B * (D + A)], vec![0.0; B], vec![0u8; B]);
         let mut q_values = [vec![0.0; B], vec![0.0; B]];
+        let mut rows = vec![0; B];
         let (mut d_q, mut d_a, mut d_lp, mut d_h) = (
             vec![0.0; B],
             vec![0.0; B * A],
@@ -132,6 +133,7 @@ fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
             q_input: &mut q_in,
             min_q: &mut min_q,
             argmin: &mut argmin,
+            rows: &mut rows,
             q_values: &mut q_values,
             d_q: &mut d_q,
             d_actions: &mut d_a,

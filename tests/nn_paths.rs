@@ -133,3 +133,50 @@ fn weights_follow_every_change_of_the_parameters() {
     t.soft_update_from(&b, 0.5).unwrap();
     agree(&t, "forward-only after soft_update_from");
 }
+
+#[test]
+fn retained_rows_get_exactly_their_full_batch_input_gradient() {
+    let mut rng = Pcg64Mcg::seed_from_u64(5);
+    for sizes in [&[4usize, 256, 256, 1][..], &[5, 40, 17, 3]] {
+        let mlp = network(sizes, Activation::Relu, &mut rng);
+        let batch = 61;
+        let n_in = sizes[0];
+        let x: Vec<f32> = (0..batch * n_in)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let d_out: Vec<f32> = (0..batch * mlp.out_features())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut cache = MlpCache::new(&mlp, batch);
+        mlp.forward(&mut cache, &x, batch);
+        let full = mlp.input_grad(&mut cache, &d_out).to_vec();
+
+        // Rows that straddle the kernels' 14-row tiles, the first and the last included.
+        let rows: Vec<usize> = (0..batch).filter(|i| i % 3 != 1 || *i == 13).collect();
+        let n_out = mlp.out_features();
+        let kept_d_out: Vec<f32> = rows
+            .iter()
+            .flat_map(|&i| d_out[i * n_out..(i + 1) * n_out].iter().copied())
+            .collect();
+        cache.retain_rows(&rows);
+        assert_eq!(cache.batch(), rows.len());
+        let kept = mlp.input_grad(&mut cache, &kept_d_out);
+        for (j, &i) in rows.iter().enumerate() {
+            assert_eq!(
+                kept[j * n_in..(j + 1) * n_in],
+                full[i * n_in..(i + 1) * n_in],
+                "{sizes:?}: row {i}"
+            );
+        }
+    }
+}
+
+#[test]
+#[should_panic(expected = "ascending rows")]
+fn retain_rows_rejects_rows_out_of_order() {
+    let mut rng = Pcg64Mcg::seed_from_u64(6);
+    let mlp = network(&[2, 8, 1], Activation::Relu, &mut rng);
+    let mut cache = MlpCache::new(&mlp, 4);
+    mlp.forward(&mut cache, &[0.0; 8], 4);
+    cache.retain_rows(&[2, 1]);
+}

@@ -237,6 +237,7 @@ struct Scratch {
     target_q: Vec<f32>,
     min_q: Vec<f32>,
     argmin: Vec<u8>,
+    rows: Vec<usize>,
     q_values: [Vec<f32>; 2],
     d_q: Vec<f32>,
     d_actions: Vec<f32>,
@@ -307,6 +308,7 @@ impl Sac {
             target_q: vec![0.0; b],
             min_q: vec![0.0; b],
             argmin: vec![0; b],
+            rows: vec![0; b],
             q_values: [vec![0.0; b], vec![0.0; b]],
             d_q: vec![0.0; b],
             d_actions: vec![0.0; b * a],
@@ -512,6 +514,7 @@ impl Sac {
                 q_input: &mut s.q_input,
                 min_q: &mut s.min_q,
                 argmin: &mut s.argmin,
+                rows: &mut s.rows,
                 q_values: &mut s.q_values,
                 d_q: &mut s.d_q,
                 d_actions: &mut s.d_actions,
@@ -683,6 +686,8 @@ pub struct ActorScratch<'a> {
     pub min_q: &'a mut [f32],
     /// `[b]` which critic is the minimum.
     pub argmin: &'a mut [u8],
+    /// `[b]` the rows grouped by the critic that is their minimum.
+    pub rows: &'a mut [usize],
     /// `[b]` each critic's Q values.
     pub q_values: &'a mut [Vec<f32>; 2],
     /// `[b]` dL/dQ for one critic.
@@ -699,9 +704,11 @@ pub struct ActorScratch<'a> {
 /// drawn from the actor's last forward pass on `obs`; writes the actor's gradient (zeroed
 /// first) without touching the critics' gradients. Returns the loss.
 ///
-/// Each row's gradient with respect to the action comes from the critic that is the minimum on
-/// that row. Back-propagation keeps rows apart, so both critics are run on every row (in
-/// parallel when there is a pool) and each row takes its minimum's gradient.
+/// Each row's gradient with respect to the action comes only from the critic that is the
+/// minimum on that row (the first on ties, as `torch.min` over the critics). Back-propagation
+/// keeps rows apart, so each critic's cache is cut down to the rows it wins and each row goes
+/// back through one critic: one batch of input-gradient products instead of two, with the
+/// same result as running both critics on every row and keeping the minimum's gradient.
 #[allow(clippy::too_many_arguments)]
 pub fn sac_actor_backward(
     parallel: bool,
@@ -716,32 +723,59 @@ pub fn sac_actor_backward(
     (d, a, b): (usize, usize, usize),
 ) -> f64 {
     concat_rows(obs, d, &pi.actions, a, b, s.q_input);
-    s.d_q[..b].fill(-1.0 / b as f32);
-    let (q_input, d_q) = (&*s.q_input, &s.d_q[..b]);
+    let q_input = &*s.q_input;
     let [c0, c1] = critic_caches;
     let [q0, q1] = s.q_values;
-    let through = |critic: &Mlp, cache: &mut MlpCache, q: &mut Vec<f32>| {
-        q[..b].copy_from_slice(critic.forward(cache, q_input, b));
-        // The cache still holds this critic's forward pass on (s, a).
-        critic.input_grad(cache, d_q);
-    };
     join(
         parallel,
-        || through(&critics[0], c0, q0),
-        || through(&critics[1], c1, q1),
+        || q0[..b].copy_from_slice(critics[0].forward(c0, q_input, b)),
+        || q1[..b].copy_from_slice(critics[1].forward(c1, q_input, b)),
     );
+    // `rows` lists the rows critic 0 wins, then those critic 1 wins, each ascending.
     let mut loss = 0.0f64;
+    let mut n0 = 0;
     for i in 0..b {
         let second = q1[i] < q0[i];
         s.argmin[i] = u8::from(second);
         s.min_q[i] = if second { q1[i] } else { q0[i] };
         loss += f64::from(alpha * pi.log_prob[i] - s.min_q[i]);
-        let cache = if second { &*c1 } else { &*c0 };
-        let d_input = cache.input_gradient();
-        s.d_actions[i * a..(i + 1) * a]
-            .copy_from_slice(&d_input[i * (d + a) + d..(i + 1) * (d + a)]);
+        if !second {
+            s.rows[n0] = i;
+            n0 += 1;
+        }
+    }
+    let mut n1 = n0;
+    for i in 0..b {
+        if s.argmin[i] == 1 {
+            s.rows[n1] = i;
+            n1 += 1;
+        }
     }
     loss /= b as f64;
+    s.d_q[..b].fill(-1.0 / b as f32);
+    let d_q = &s.d_q[..b];
+    let (rows0, rows1) = s.rows[..b].split_at(n0);
+    let through = |critic: &Mlp, cache: &mut MlpCache, rows: &[usize]| {
+        if !rows.is_empty() {
+            cache.retain_rows(rows);
+            critic.input_grad(cache, &d_q[..rows.len()]);
+        }
+    };
+    join(
+        parallel,
+        || through(&critics[0], c0, rows0),
+        || through(&critics[1], c1, rows1),
+    );
+    for (cache, rows) in [(&*c0, rows0), (&*c1, rows1)] {
+        if rows.is_empty() {
+            continue;
+        }
+        let d_input = cache.input_gradient();
+        for (j, &i) in rows.iter().enumerate() {
+            s.d_actions[i * a..(i + 1) * a]
+                .copy_from_slice(&d_input[j * (d + a) + d..(j + 1) * (d + a)]);
+        }
+    }
     s.d_log_prob[..b].fill(alpha / b as f32);
     pi.head_grad(s.d_actions, s.d_log_prob, a, b, s.d_head);
     actor.backward_fresh(actor_cache, &s.d_head[..b * 2 * a]);

@@ -85,7 +85,8 @@ pub fn ppo_pendulum() -> anyhow::Result<PpoRunBench> {
 
 /// Multiply-add FLOPs of one SAC update with the given sizes: the actor forward on s and s',
 /// the target critics on (s', a'), both critics forward and backward (weights, and inputs past
-/// the first layer), both critics on (s, pi(s)) with input gradients, and the actor backward.
+/// the first layer), both critics forward on (s, pi(s)) and each row's input gradient through
+/// the critic that is its minimum, and the actor backward.
 pub fn sac_update_flops(obs: usize, act: usize, net_arch: &[usize], batch: usize) -> f64 {
     let forward = |sizes: &[usize]| -> (f64, f64) {
         let layer = |w: &[usize]| 2.0 * (batch * w[0] * w[1]) as f64;
@@ -95,7 +96,7 @@ pub fn sac_update_flops(obs: usize, act: usize, net_arch: &[usize], batch: usize
     let critic = crate::algo::policy::sizes(obs + act, net_arch, 1);
     let (fa, fa1) = forward(&actor);
     let (fq, fq1) = forward(&critic);
-    4.0 * fa - fa1 + 12.0 * fq - 2.0 * fq1
+    4.0 * fa - fa1 + 11.0 * fq - 2.0 * fq1
 }
 
 fn sac_update(

@@ -549,6 +549,38 @@ impl MlpCache {
         self.batch
     }
 
+    /// Keeps only the rows `rows` (ascending) of the last forward pass, moved to the front in
+    /// that order, so that the next backward pass covers just them.
+    ///
+    /// Back-propagation keeps rows apart, so each kept row's input gradient is exactly the one
+    /// the whole batch would give it; parameter gradients become those of the kept rows alone.
+    /// SAC's actor loss uses this to send each row back through only the critic that is its
+    /// minimum.
+    ///
+    /// # Panics
+    ///
+    /// If `rows` is not strictly ascending or names a row past the last forward pass.
+    pub fn retain_rows(&mut self, rows: &[usize]) {
+        assert!(
+            rows.windows(2).all(|w| w[0] < w[1]) && rows.last().is_none_or(|&r| r < self.batch),
+            "retain_rows needs ascending rows below the batch {}",
+            self.batch
+        );
+        // Ascending rows only ever move towards the front, so compacting in place is safe.
+        let compact = |buf: &mut [f32], width: usize| {
+            for (j, &i) in rows.iter().enumerate() {
+                if i != j {
+                    buf.copy_within(i * width..(i + 1) * width, j * width);
+                }
+            }
+        };
+        compact(&mut self.input, self.sizes[0]);
+        for (output, &width) in self.outputs.iter_mut().zip(&self.sizes[1..]) {
+            compact(output, width);
+        }
+        self.batch = rows.len();
+    }
+
     /// The output of layer `l` (after its activation) from the last forward pass.
     pub fn layer_output(&self, l: usize) -> &[f32] {
         &self.outputs[l][..self.batch * self.sizes[l + 1]]
