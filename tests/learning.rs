@@ -145,6 +145,40 @@ fn a_checkpoint_before_the_first_episode_restores() {
 }
 
 #[test]
+fn a_diverging_learner_stops_with_an_error_naming_the_loss_and_step() {
+    // Adam steps of size 1 with an undiscounted, undamped bootstrap: Q grows without bound.
+    let spec = small(
+        Algo::Sac,
+        5000,
+        0,
+        &[
+            ("learning_rate", json!(1.0)),
+            ("gamma", json!(1.0)),
+            ("tau", json!(1.0)),
+            ("learning_starts", json!(100)),
+        ],
+    );
+    let mut learner = algo::build(spec).expect("build");
+    let mut sink = VecSink::default();
+    let err = loop {
+        match learner.step(&mut sink) {
+            Ok(()) => assert!(learner.total_steps() < 5000, "no divergence in 5000 steps"),
+            Err(e) => break e,
+        }
+    };
+    let message = err.to_string();
+    let LearnError::Diverged { what, value, step } = err else {
+        panic!("expected Diverged, got {message}");
+    };
+    assert!(!value.is_finite(), "{what} = {value}");
+    assert!((100..5000).contains(&step), "step {step}");
+    assert!(
+        message.contains(what) && message.contains(&format!("at step {step}")),
+        "{message}"
+    );
+}
+
+#[test]
 fn a_corrupt_checkpoint_is_an_error() {
     let learner = algo::build(small(Algo::Td3, 10, 0, &[])).expect("build");
     let bytes = learner.save().expect("save");

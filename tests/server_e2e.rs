@@ -134,6 +134,37 @@ async fn stop_score_ends_the_job_solved() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_diverging_job_fails_with_the_loss_in_its_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+    let mut spec = sac_pendulum(100_000);
+    for (key, value) in [
+        ("learning_rate", 1.0),
+        ("gamma", 1.0),
+        ("tau", 1.0),
+        ("learning_starts", 100.0),
+    ] {
+        spec.hyperparams.insert(key.to_owned(), num(value));
+    }
+    let id = start(&mut client, spec).await;
+    let job = wait_for(&mut client, &id, Duration::from_secs(60), |j| {
+        j.state != pb::JobState::Running as i32 && j.state != pb::JobState::Pending as i32
+    })
+    .await;
+    assert_eq!(job.state, pb::JobState::Failed as i32, "{job:?}");
+    assert!(
+        job.reason.contains("diverged") && job.reason.contains("qf_loss"),
+        "{}",
+        job.reason
+    );
+    // The failure is the last event of the stream, which then ends.
+    let events = stream_all(&mut client, &id, 0).await;
+    let last = state_changes(&events).pop().expect("state events");
+    assert_eq!(last, (pb::JobState::Failed as i32, job.reason));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stopped_job_is_stopped_within_a_second_with_a_checkpoint_and_still_acts() {
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(dir.path(), &[]);
