@@ -180,47 +180,59 @@ pub fn preset(algo: Algo, env_id: &str) -> HyperParams {
 }
 
 /// What a spec resolves to before anything is built: the full configuration and the memory
-/// its replay buffer will take. For validating a job at submission.
+/// the learner will take. For validating a job at submission.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Resolved {
     /// Every hyperparameter with its value (defaults, preset, overrides).
     pub config: serde_json::Value,
-    /// Bytes the replay buffer allocates.
+    /// Bytes the replay buffer with its hindsight index (PPO: the rollout buffer) allocates.
     pub buffer_bytes: u64,
+    /// Bytes the networks, their optimiser states and the learner's work buffers allocate.
+    pub model_bytes: u64,
 }
 
 /// Checks a spec (environment, parameters, hyperparameters) without allocating the learner.
 pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
     let env = dojo_envs::spec(&spec.env_id, &spec.env_params)?;
     let (d, a) = (env.observation_space.dim(), env.action_space.dim());
-    let (config, buffer_size) = match spec.algo {
+    // The replay buffer, and the hindsight index beside it on goal environments.
+    let replay = |n: usize, n_sampled_goal: u32| {
+        let her = match env.goal {
+            Some(_) if n_sampled_goal > 0 => crate::buffer::Her::bytes_for(n),
+            _ => 0,
+        };
+        (crate::buffer::ReplayBuffer::bytes_for(n, d, a) + her) as u64
+    };
+    let (config, buffer_bytes, model_bytes) = match spec.algo {
         Algo::Ddpg => {
             let c: ddpg::DdpgConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            let n = c.0.buffer_size;
-            (serde_json::to_value(c), n)
+            let buffer = replay(c.0.buffer_size, c.0.n_sampled_goal);
+            let model = td3::Td3::model_bytes(&c.0, d, a);
+            (serde_json::to_value(c), buffer, model)
         }
         Algo::Td3 => {
             let c: td3::Td3Config = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            let n = c.buffer_size;
-            (serde_json::to_value(c), n)
+            let buffer = replay(c.buffer_size, c.n_sampled_goal);
+            let model = td3::Td3::model_bytes(&c, d, a);
+            (serde_json::to_value(c), buffer, model)
         }
         Algo::Sac => {
             let c: sac::SacConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            let n = c.buffer_size;
-            (serde_json::to_value(c), n)
+            let buffer = replay(c.buffer_size, c.n_sampled_goal);
+            let model = sac::Sac::model_bytes(&c, d, a);
+            (serde_json::to_value(c), buffer, model)
         }
         Algo::Ppo => {
             // On-policy: the memory is one rollout, not a replay buffer.
             let c: ppo::PpoConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            let bytes = crate::buffer::RolloutBuffer::bytes_for(c.n_steps, c.n_envs, d, a);
-            return Ok(Resolved {
-                config: serde_json::to_value(c).unwrap_or_default(),
-                buffer_bytes: bytes as u64,
-            });
+            let buffer = crate::buffer::RolloutBuffer::bytes_for(c.n_steps, c.n_envs, d, a);
+            let model = ppo::Ppo::model_bytes(&c, d, a);
+            (serde_json::to_value(c), buffer as u64, model)
         }
     };
     Ok(Resolved {
         config: config.unwrap_or_default(),
-        buffer_bytes: crate::buffer::ReplayBuffer::bytes_for(buffer_size, d, a) as u64,
+        buffer_bytes,
+        model_bytes,
     })
 }

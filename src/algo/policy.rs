@@ -3,7 +3,7 @@
 
 use dojo_envs::BoxSpace;
 
-use crate::nn::{Activation, Init, Mlp, NnError};
+use crate::nn::{Activation, Adam, Init, Mlp, NnError};
 
 use super::noise::{LearnRng, standard_normal};
 
@@ -20,6 +20,12 @@ pub fn sizes(input: usize, net_arch: &[usize], output: usize) -> Vec<usize> {
     s.extend_from_slice(net_arch);
     s.push(output);
     s
+}
+
+/// Bytes a network of layer sizes `sizes` takes with its Adam state, for sizing a learner
+/// before building it.
+pub fn trained_bytes(sizes: &[usize]) -> u64 {
+    Mlp::bytes_for(sizes, false) + Adam::bytes_for(Mlp::num_params_for(sizes))
 }
 
 /// A Q network on `[obs, action]` -> 1, ReLU hidden layers, as SB3's ContinuousCritic.

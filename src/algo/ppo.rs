@@ -43,7 +43,7 @@ use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_sched
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::{LearnRng, standard_normal};
 use super::off_policy::{self, finite};
-use super::policy::{Policy, PolicyHead, sizes, unscale_action};
+use super::policy::{Policy, PolicyHead, sizes, trained_bytes, unscale_action};
 use super::{LearnError, Learner, LearnerSpec};
 
 // --- configuration ---------------------------------------------------------------------------
@@ -406,6 +406,24 @@ impl Ppo {
     pub fn new(spec: LearnerSpec) -> Result<Self, LearnError> {
         let config: PpoConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
         Self::with_config(spec, config)
+    }
+
+    /// Bytes the networks, optimisers and work buffers of a learner with `config` take, for
+    /// `d`-dimensional observations and `a`-dimensional actions (the rollout buffer aside).
+    pub fn model_bytes(config: &PpoConfig, d: usize, a: usize) -> u64 {
+        let arch = &config.net_arch;
+        let (n, b) = (
+            config.n_envs,
+            config.batch_size.min(config.n_steps * config.n_envs),
+        );
+        let (policy, value) = (sizes(d, arch, a), sizes(d, arch, 1));
+        trained_bytes(&policy)
+            + trained_bytes(&value)
+            + MlpCache::bytes_for(&policy, n)
+            + MlpCache::bytes_for(&value, n)
+            + MlpCache::bytes_for(&policy, b)
+            + MlpCache::bytes_for(&value, b)
+            + 4 * (b * (2 * d + 4 * a + 8) + n * (3 * a + 3)) as u64
     }
 
     fn with_config(spec: LearnerSpec, config: PpoConfig) -> Result<Self, LearnError> {

@@ -24,6 +24,7 @@ use super::noise::LearnRng;
 use super::off_policy::{self, Collector, LoopSettings, finite};
 use super::policy::{
     Policy, PolicyHead, SquashedSample, concat_rows, gaussian_actor, q_network, sizes,
+    trained_bytes,
 };
 use super::td3::critic_mse_backward;
 use super::{LearnError, Learner, LearnerSpec};
@@ -250,6 +251,26 @@ impl Sac {
     pub fn new(spec: LearnerSpec) -> Result<Self, LearnError> {
         let config: SacConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
         Self::with_config(spec, config)
+    }
+
+    /// Bytes the networks, optimisers and work buffers of a learner with `config` take, for
+    /// `d`-dimensional observations and `a`-dimensional actions (the replay buffer aside).
+    pub fn model_bytes(config: &SacConfig, d: usize, a: usize) -> u64 {
+        let (arch, b) = (&config.net_arch, config.batch_size);
+        let (actor, critic) = (sizes(d, arch, 2 * a), sizes(d + a, arch, 1));
+        let mut bytes = trained_bytes(&actor)
+            + 2 * trained_bytes(&critic)
+            + 2 * Mlp::bytes_for(&critic, true)
+            + 2 * MlpCache::bytes_for(&actor, b)
+            + 4 * MlpCache::bytes_for(&critic, b);
+        if config.use_value_network {
+            let value = sizes(d, arch, 1);
+            bytes += trained_bytes(&value)
+                + Mlp::bytes_for(&value, true)
+                + 2 * MlpCache::bytes_for(&value, b);
+        }
+        // Samples, critic inputs and per-row gradients: a few dozen floats per row.
+        bytes + 4 * (b * (8 * (d + a) + 32)) as u64
     }
 
     fn with_config(spec: LearnerSpec, config: SacConfig) -> Result<Self, LearnError> {

@@ -20,7 +20,9 @@ use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_sched
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::{ActionNoise, LearnRng, NoiseType, standard_normal};
 use super::off_policy::{self, Collector, LoopSettings, finite};
-use super::policy::{Policy, PolicyHead, concat_rows, deterministic_actor, q_network};
+use super::policy::{
+    Policy, PolicyHead, concat_rows, deterministic_actor, q_network, sizes, trained_bytes,
+};
 use super::{LearnError, Learner, LearnerSpec};
 
 /// TD3 hyperparameters, named and defaulted as Stable-Baselines3's `TD3`.
@@ -202,6 +204,19 @@ impl Td3 {
     pub fn new(spec: LearnerSpec) -> Result<Self, LearnError> {
         let config: Td3Config = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
         Self::with_config(spec, config)
+    }
+
+    /// Bytes the networks, optimisers and work buffers of a learner with `config` take, for
+    /// `d`-dimensional observations and `a`-dimensional actions (the replay buffer aside).
+    pub fn model_bytes(config: &Td3Config, d: usize, a: usize) -> u64 {
+        let (arch, b, n) = (&config.net_arch, config.batch_size, config.n_critics as u64);
+        let (actor, critic) = (sizes(d, arch, a), sizes(d + a, arch, 1));
+        trained_bytes(&actor)
+            + Mlp::bytes_for(&actor, true)
+            + n * (trained_bytes(&critic) + Mlp::bytes_for(&critic, true))
+            + 2 * MlpCache::bytes_for(&actor, b)
+            + 2 * n * MlpCache::bytes_for(&critic, b)
+            + 4 * (b * (4 * (d + a) + 8)) as u64
     }
 
     /// A fresh learner with an already resolved config (DDPG passes its own).

@@ -47,6 +47,11 @@ pub struct Her {
 }
 
 impl Her {
+    /// Bytes the index for a buffer of `capacity` rows allocates.
+    pub fn bytes_for(capacity: usize) -> usize {
+        capacity * 2 * std::mem::size_of::<u32>()
+    }
+
     /// An index for a buffer of `capacity` rows.
     pub fn new(
         goal: GoalSpec,

@@ -31,7 +31,7 @@ pub use event::{Event, EventKind, JobState, now_ms};
 pub use policy_file::Snapshot;
 pub use spec::{
     DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
-    Validated, estimate_model_bytes, parse_id, public_id, validate,
+    Validated, parse_id, public_id, validate,
 };
 pub use store::Store;
 pub use stream::EventStream;

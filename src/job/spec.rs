@@ -72,7 +72,7 @@ pub struct Validated {
     pub learner: LearnerSpec,
     /// Every hyperparameter with its value.
     pub config: serde_json::Value,
-    /// Estimated bytes while running: [`estimate_memory`].
+    /// Estimated bytes while running: the learner's buffer and model bytes from `algo::resolve`.
     pub memory_bytes: u64,
 }
 
@@ -169,49 +169,12 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
         total_steps: spec.total_steps,
     };
     let resolved = algo::resolve(&learner).map_err(|e| learn_error(e, spec))?;
-    let env =
-        dojo_envs::spec(&spec.env_id, &spec.env_params).map_err(|e| learn_error(e.into(), spec))?;
-    let (d, a) = (env.observation_space.dim(), env.action_space.dim());
-    let memory_bytes =
-        resolved
-            .buffer_bytes
-            .saturating_add(estimate_model_bytes(&resolved.config, d, a));
+    let memory_bytes = resolved.buffer_bytes.saturating_add(resolved.model_bytes);
     Ok(Validated {
         learner,
         config: resolved.config,
         memory_bytes,
     })
-}
-
-/// A generous estimate of what a learner's networks take beyond the replay buffer, from its
-/// resolved `net_arch` and `batch_size`: an actor and up to three critic-sized networks (twin
-/// critics, or a value network), each with target copy, gradients and two Adam moments
-/// (5 copies of the parameters), plus forward and backward activations of a batch.
-/// `algo::resolve` counts only the replay buffer; this keeps a huge `net_arch` or `batch_size`
-/// from exhausting the server's memory.
-pub fn estimate_model_bytes(config: &serde_json::Value, obs_dim: usize, act_dim: usize) -> u64 {
-    let arch: Vec<u64> = config["net_arch"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|w| w.as_u64()).collect())
-        .unwrap_or_else(|| vec![256, 256]);
-    let batch = config["batch_size"].as_u64().unwrap_or(256);
-    let (d, a) = (obs_dim as u64, act_dim as u64);
-    let params = |input: u64, output: u64| {
-        let mut sizes = vec![input];
-        sizes.extend(&arch);
-        sizes.push(output);
-        sizes.windows(2).fold(0u64, |acc, w| {
-            acc.saturating_add((w[0] + 1).saturating_mul(w[1]))
-        })
-    };
-    let networks = params(d, 2 * a).saturating_add(params(d + a, 1).saturating_mul(3));
-    let widths: u64 = arch.iter().sum::<u64>() + d + a + 2;
-    // Activations and their gradients for a batch, in each of the four networks.
-    let activations = batch.saturating_mul(widths).saturating_mul(2 * 4);
-    networks
-        .saturating_mul(5)
-        .saturating_add(activations)
-        .saturating_mul(4)
 }
 
 /// Names the spec field a learning-layer error is about.

@@ -94,6 +94,11 @@ impl Adam {
         }
     }
 
+    /// Bytes the state for `num_params` parameters holds (its two moment vectors).
+    pub fn bytes_for(num_params: usize) -> u64 {
+        8 * num_params as u64
+    }
+
     /// Sets the learning rate for the following steps.
     pub fn set_learning_rate(&mut self, learning_rate: f32) {
         self.config.learning_rate = learning_rate;

@@ -95,6 +95,16 @@ impl Dense {
         if !kernel::available() {
             return DensePack::default();
         }
+        let (forward, input_grad) = self.pack_lens(backward);
+        DensePack {
+            forward: Aligned::zeros(forward),
+            input_grad: Aligned::zeros(input_grad),
+        }
+    }
+
+    /// Floats in this layer's pack where the kernels run: forward panels, and input-gradient
+    /// panels if `backward`.
+    pub(crate) fn pack_lens(&self, backward: bool) -> (usize, usize) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let forward = if narrow(n_out) {
             n_in * n_out
@@ -106,10 +116,7 @@ impl Dense {
         } else {
             kernel::packed_len(n_out, n_in)
         };
-        DensePack {
-            forward: Aligned::zeros(forward),
-            input_grad: Aligned::zeros(input_grad),
-        }
+        (forward, input_grad)
     }
 
     /// Rewrites `pack` from `params` (this layer's `[W | b]`); does nothing to an empty pack.

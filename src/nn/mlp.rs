@@ -130,6 +130,28 @@ impl Mlp {
         Ok(mlp)
     }
 
+    /// Number of parameters of a network with layer sizes `sizes`, without building it.
+    pub fn num_params_for(sizes: &[usize]) -> usize {
+        sizes.windows(2).map(|w| (w[0] + 1) * w[1]).sum()
+    }
+
+    /// Bytes a network with layer sizes `sizes` holds once built: parameters, gradients and
+    /// the packed weights (counted as on a CPU with the kernels; `forward_only` as for
+    /// [`Mlp::forward_only`]). For sizing a learner before allocating it.
+    pub fn bytes_for(sizes: &[usize], forward_only: bool) -> u64 {
+        let floats: usize = sizes
+            .windows(2)
+            .map(|w| {
+                let layer = Dense::new(w[0], w[1], Activation::Identity);
+                let (forward, input_grad) = layer.pack_lens(!forward_only);
+                2 * layer.num_params()
+                    + forward.next_multiple_of(16)
+                    + input_grad.next_multiple_of(16)
+            })
+            .sum();
+        4 * floats as u64
+    }
+
     /// The layers, input side first.
     pub fn layers(&self) -> &[Dense] {
         &self.layers
@@ -537,6 +559,19 @@ impl MlpCache {
             max_batch,
             batch: 0,
         }
+    }
+
+    /// Bytes [`MlpCache::new`] allocates for a network with layer sizes `sizes` and
+    /// `max_batch` rows.
+    pub fn bytes_for(sizes: &[usize], max_batch: usize) -> u64 {
+        let widest = sizes.iter().copied().max().unwrap_or(0);
+        let (input, hidden_and_output): (usize, usize) = match sizes.split_first() {
+            Some((&input, rest)) => (input, rest.iter().sum()),
+            None => (0, 0),
+        };
+        let floats = max_batch * (2 * input + hidden_and_output + 2 * widest)
+            + super::kernel::packed_len(max_batch, widest).next_multiple_of(16);
+        4 * floats as u64
     }
 
     /// The largest batch this cache holds.
