@@ -184,10 +184,7 @@ fn optimiser_and_flat_updates_allocate_nothing() {
     q.grads_mut().fill(0.5);
     let n = allocations_in(|| {
         for _ in 0..3 {
-            {
-                let (mut p, g) = q.params_and_grads_mut();
-                adam.step(&mut p, g);
-            }
+            adam.step_mlp(&mut q);
             adam.set_learning_rate(1e-4);
             nn::clip_grad_norm(q.grads_mut(), 0.5);
             let _ = nn::grad_norm(&[q.grads()]);

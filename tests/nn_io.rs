@@ -234,10 +234,7 @@ fn same_seed_is_bit_identical() {
             q.zero_grad();
             let y = q.forward(&mut cache, &x, 16).to_vec();
             q.backward(&mut cache, &y);
-            {
-                let (mut p, g) = q.params_and_grads_mut();
-                adam.step(&mut p, g);
-            }
+            adam.step_mlp(&mut q);
         }
         let mut all = bits(q.params());
         all.extend(bits(pi.params()));

@@ -718,15 +718,9 @@ impl Ppo {
                     ],
                     max_grad_norm,
                 );
-                {
-                    let (mut p, g) = self.policy.params_and_grads_mut();
-                    self.policy_opt.step(&mut p, g);
-                }
+                self.policy_opt.step_mlp(&mut self.policy);
                 self.log_std_opt.step(&mut self.log_std, &self.log_std_grad);
-                {
-                    let (mut p, g) = self.value.params_and_grads_mut();
-                    self.value_opt.step(&mut p, g);
-                }
+                self.value_opt.step_mlp(&mut self.value);
             }
         }
         // The paper's adaptive penalty: compare the KL this update reached with the target.

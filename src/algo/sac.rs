@@ -498,10 +498,7 @@ impl Sac {
         let update = |critic: &mut Mlp, cache: &mut MlpCache, opt: &mut Adam, d_q: &mut [f32]| {
             let result = critic_mse_backward(critic, cache, q_input, target_q, d_q, b, 0.5);
             opt.set_learning_rate(lr);
-            {
-                let (mut params, grads) = critic.params_and_grads_mut();
-                opt.step(&mut params, grads);
-            }
+            opt.step_mlp(critic);
             result
         };
         let ([k0, k1], [c0, c1], [o0, o1]) = (
@@ -566,10 +563,7 @@ impl Sac {
                 .losses
                 .add(5, finite("vf_loss", vf_loss, step)?);
             opt.set_learning_rate(lr);
-            {
-                let (mut params, grads) = value.params_and_grads_mut();
-                opt.step(&mut params, grads);
-            }
+            opt.step_mlp(value);
             if gradient_step.is_multiple_of(u64::from(c.target_update_interval)) {
                 value_target.soft_update_from(value, c.tau as f32)?;
             }
@@ -586,8 +580,7 @@ impl Sac {
             self.pool.is_some(),
             || {
                 actor_opt.set_learning_rate(lr);
-                let (mut params, grads) = actor.params_and_grads_mut();
-                actor_opt.step(&mut params, grads);
+                actor_opt.step_mlp(actor);
             },
             || {
                 if polyak {

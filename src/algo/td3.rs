@@ -353,10 +353,7 @@ impl Td3 {
                 q1_mean = q_mean;
             }
             opt.set_learning_rate(lr);
-            {
-                let (mut params, grads) = critic.params_and_grads_mut();
-                opt.step(&mut params, grads);
-            }
+            opt.step_mlp(critic);
         }
         let step = self.collector.total_steps();
         self.collector
@@ -382,10 +379,7 @@ impl Td3 {
                 .losses
                 .add(1, finite("actor_loss", actor_loss, step)?);
             self.actor_opt.set_learning_rate(lr);
-            {
-                let (mut params, grads) = self.actor.params_and_grads_mut();
-                self.actor_opt.step(&mut params, grads);
-            }
+            self.actor_opt.step_mlp(&mut self.actor);
             let tau = c.tau as f32;
             for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
                 target.soft_update_from(critic, tau)?;

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::error::NnError;
+use super::mlp::Mlp;
 
 /// Adam's hyperparameters; defaults are PyTorch's, with SB3's learning rate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -122,6 +123,18 @@ impl Adam {
     /// The second-moment average (`exp_avg_sq`).
     pub fn exp_avg_sq(&self) -> &[f32] {
         &self.exp_avg_sq
+    }
+
+    /// One update of `net`'s parameters from its gradients, then the repacking of its
+    /// weights for the kernels (what [`Mlp::params_and_grads_mut`] and [`Adam::step`] do
+    /// together).
+    ///
+    /// # Panics
+    ///
+    /// If this state was made for another number of parameters.
+    pub fn step_mlp(&mut self, net: &mut Mlp) {
+        let (mut params, grads) = net.params_and_grads_mut();
+        self.step(&mut params, grads);
     }
 
     /// One update of `params` from `grads`.

@@ -229,10 +229,7 @@ pub fn critic_update(
             *d = 2.0 * (q - y) / batch as f32;
         }
         critic.backward(&mut cache, &d_q);
-        {
-            let (mut params, grads) = critic.params_and_grads_mut();
-            adam.step(&mut params, grads);
-        }
+        adam.step_mlp(&mut critic);
     });
     let flops = update_flops(&critic, batch);
     Ok(CriticUpdateBench {

@@ -40,11 +40,7 @@
 //! let q = critic.forward(&mut critic_cache, &obs_act, batch);
 //! let d_q: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / batch as f32).collect();
 //! critic.backward(&mut critic_cache, &d_q);
-//! {
-//!     // The weights are repacked for the kernels when `p` goes out of scope.
-//!     let (mut p, g) = critic.params_and_grads_mut();
-//!     critic_opt.step(&mut p, g);
-//! }
+//! critic_opt.step_mlp(&mut critic);
 //!
 //! // Actor: maximise mean Q(s, pi(s)); back-propagate through the critic without its
 //! // weight gradients, take dL/da from the critic's input gradient.
@@ -61,9 +57,7 @@
 //! let d_a: Vec<f32> = d_input.chunks(obs_dim + act_dim).flat_map(|row| row[obs_dim..].to_vec()).collect();
 //! actor.zero_grad();
 //! actor.backward(&mut actor_cache, &d_a);
-//! let (mut p, g) = actor.params_and_grads_mut();
-//! actor_opt.step(&mut p, g);
-//! drop(p);
+//! actor_opt.step_mlp(&mut actor);
 //! # Ok(())
 //! # }
 //! ```
