@@ -31,8 +31,6 @@ pub struct Mlp {
     grads: Vec<f32>,
     /// Each layer's weights for the kernels, always in step with `params`.
     packs: Vec<DensePack>,
-    /// Set by [`Mlp::forward_only`]: the packs hold no input-gradient panels.
-    forward_only: bool,
     /// Threads of a backward pass (dW and dX side by side); 1 = the calling thread only.
     threads: usize,
 }
@@ -116,7 +114,6 @@ impl Mlp {
             params: vec![0.0; total],
             grads: vec![0.0; total],
             packs,
-            forward_only: false,
             threads: 1,
         };
         let mut params = mlp.params_mut();
@@ -132,7 +129,10 @@ impl Mlp {
 
     /// Number of parameters of a network with layer sizes `sizes`, without building it.
     pub fn num_params_for(sizes: &[usize]) -> usize {
-        sizes.windows(2).map(|w| (w[0] + 1) * w[1]).sum()
+        sizes
+            .windows(2)
+            .map(|w| Dense::new(w[0], w[1], Activation::Identity).num_params())
+            .sum()
     }
 
     /// Bytes a network with layer sizes `sizes` holds once built: parameters, gradients and
@@ -249,7 +249,6 @@ impl Mlp {
         for (layer, pack) in self.layers.iter().zip(&mut self.packs) {
             *pack = layer.new_pack(false);
         }
-        self.forward_only = true;
         let (layers, offsets, params) = (&self.layers, &self.offsets, &self.params);
         repack(layers, offsets, params, &mut self.packs);
         self
