@@ -114,6 +114,7 @@ pub(crate) fn parallelism(threads: usize) -> Parallelism {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::filled;
 
     fn naive(lhs: Mat<'_>, rhs: Mat<'_>) -> Vec<f32> {
         let mut out = vec![0.0; lhs.rows * rhs.cols];
@@ -128,14 +129,6 @@ mod tests {
             }
         }
         out
-    }
-
-    fn filled(len: usize, seed: u32) -> Vec<f32> {
-        (0..len)
-            .map(|i| {
-                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0
-            })
-            .collect()
     }
 
     #[test]

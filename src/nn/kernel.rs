@@ -138,11 +138,16 @@ impl Epilogue<'_> {
         match *self {
             Epilogue::Store | Epilogue::Accumulate => true,
             Epilogue::Bias(b) | Epilogue::BiasRelu(b) => b.len() >= n,
-            Epilogue::ReluGrad { y, ld } | Epilogue::TanhGrad { y, ld } => {
-                m == 0 || n == 0 || (ld >= n && y.len() >= (m - 1) * ld + n)
-            }
+            Epilogue::ReluGrad { y, ld } | Epilogue::TanhGrad { y, ld } => fits(y.len(), m, n, ld),
         }
     }
+}
+
+/// Whether a row-major `rows x cols` matrix with row stride `ld` lies in a slice of `len`
+/// floats, its rows apart (`ld >= cols`): the bounds every kernel here checks before reading
+/// or writing through raw pointers.
+fn fits(len: usize, rows: usize, cols: usize, ld: usize) -> bool {
+    rows == 0 || (ld >= cols && len >= (rows - 1) * ld + cols)
 }
 
 /// Width of panel `j` of a packed `n`-column matrix: [`NR`], or 16 for a last panel that has
@@ -175,10 +180,7 @@ pub(crate) fn pack_rows(
         dst.len() >= packed_len(k, n),
         "pack_rows: destination too short"
     );
-    assert!(
-        k == 0 || n == 0 || src.len() >= (k - 1) * ld + n,
-        "pack_rows: source too short"
-    );
+    assert!(fits(src.len(), k, n, ld), "pack_rows: source too short");
     if let Some(s) = col_sums.as_deref() {
         assert!(s.len() >= n, "pack_rows: column sums too short");
     }
@@ -241,7 +243,7 @@ pub(crate) fn pack_transposed(dst: &mut [f32], src: &[f32], ld: usize, k: usize,
         "pack_transposed: destination too short"
     );
     assert!(
-        k == 0 || n == 0 || src.len() >= (n - 1) * ld + k,
+        fits(src.len(), n, k, ld),
         "pack_transposed: source too short"
     );
     assert!(
@@ -330,10 +332,7 @@ pub(crate) fn gemm_packed(
     if m == 0 || n == 0 {
         return;
     }
-    assert!(
-        ldc >= n && c.len() >= (m - 1) * ldc + n,
-        "gemm_packed: C too short"
-    );
+    assert!(fits(c.len(), m, n, ldc), "gemm_packed: C too short");
     assert!(
         k == 0 || a.data.len() > (m - 1) * a.rs + (k - 1) * a.cs,
         "gemm_packed: A too short"
@@ -595,18 +594,9 @@ pub(crate) fn dot_rows(
         return;
     }
     assert!(n <= 16, "dot_rows: at most 16 outputs per row");
-    assert!(
-        ldc >= n && c.len() >= (m - 1) * ldc + n,
-        "dot_rows: C too short"
-    );
-    assert!(
-        lda >= k && a.len() >= (m - 1) * lda + k,
-        "dot_rows: A too short"
-    );
-    assert!(
-        ldb >= k && bt.len() >= (n - 1) * ldb + k,
-        "dot_rows: B too short"
-    );
+    assert!(fits(c.len(), m, n, ldc), "dot_rows: C too short");
+    assert!(fits(a.len(), m, k, lda), "dot_rows: A too short");
+    assert!(fits(bt.len(), n, k, ldb), "dot_rows: B too short");
     assert!(
         epilogue.in_bounds(m, n),
         "dot_rows: epilogue operand too short"
@@ -714,11 +704,11 @@ pub(crate) fn weight_grad_narrow(
     assert!(n <= 16, "weight_grad_narrow: at most 16 outputs");
     assert!(d_w.len() >= k * n, "weight_grad_narrow: dW too short");
     assert!(
-        ldx >= k && x.len() >= (batch - 1) * ldx + k,
+        fits(x.len(), batch, k, ldx),
         "weight_grad_narrow: x too short"
     );
     assert!(
-        ldz >= n && dz.len() >= (batch - 1) * ldz + n,
+        fits(dz.len(), batch, n, ldz),
         "weight_grad_narrow: dz too short"
     );
     #[cfg(target_arch = "x86_64")]
@@ -803,14 +793,7 @@ unsafe fn weight_grad_n<const N: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn filled(len: usize, seed: u32) -> Vec<f32> {
-        (0..len)
-            .map(|i| {
-                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0
-            })
-            .collect()
-    }
+    use crate::nn::filled;
 
     /// `A B` in f64, `A` strided, `B` row-major `k x n`.
     fn naive(a: &[f32], rs: usize, cs: usize, b: &[f32], m: usize, k: usize, n: usize) -> Vec<f64> {

@@ -82,3 +82,13 @@ pub use error::NnError;
 pub use flat::{clip_grad_norm, clip_grad_norm_many, grad_norm, polyak_update};
 pub use init::{Init, orthogonal};
 pub use mlp::{Mlp, MlpCache, ParamsMut};
+
+/// `len` deterministic values in [-1, 1), varied by `seed`: operands for the product tests.
+#[cfg(test)]
+fn filled(len: usize, seed: u32) -> Vec<f32> {
+    (0..len)
+        .map(|i| {
+            ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) % 1000) as f32 / 500.0 - 1.0
+        })
+        .collect()
+}
