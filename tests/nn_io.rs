@@ -280,7 +280,9 @@ fn target_updates() {
 /// `y = act(x @ weight.T + bias)` layer by layer from the file's tensors alone.
 #[test]
 fn file_tensors_compute_the_same_function_the_torch_way() {
-    let a = net(&[3, 5, 4, 2], 11);
+    // Widths past one 32-column panel, with narrow last panels (70 = 2 x 32 + 6, 40 = 32 + 8),
+    // so the stored form differs from row-major and the file must undo it.
+    let a = net(&[3, 70, 40, 2], 11);
     let bytes = a.to_safetensors("").unwrap();
     let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let floats = |name: &str| -> (Vec<usize>, Vec<f64>) {

@@ -73,8 +73,16 @@ fn ppo_learns_continuous_cartpole() {
     // The linear schedules have decayed (progress is past 0.9 at the last update).
     assert!(last.losses["charts/learning_rate"] < 1e-4);
     assert!(last.losses["charts/clip_range"] < 0.02);
-    // A value function that learned something explains part of the returns' variance.
-    assert!(last.losses["losses/explained_variance"] > 0.0);
+    // A value function that learned something explains most of the returns' variance while
+    // they still vary. Not at the last update: once every episode runs to the cap, a rollout's
+    // returns are nearly constant and its explained variance is noise around zero (it swung
+    // between -2.5 and 0.7 over the last 40 episodes of this run).
+    let best_ev = sink
+        .0
+        .iter()
+        .map(|m| m.losses["losses/explained_variance"])
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(best_ev > 0.8, "best explained variance {best_ev}");
     assert!(last.episode_return >= 1.0 && last.length >= 1 && last.steps_per_sec > 0.0);
 }
 

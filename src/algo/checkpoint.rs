@@ -13,6 +13,14 @@ use serde::de::DeserializeOwned;
 
 use super::LearnError;
 
+/// The metadata entry naming how network weights are laid out in the parameter tensors.
+const WEIGHT_LAYOUT_KEY: &str = "weight_layout";
+
+/// The layout this build writes and reads: the panel form of [`crate::nn::Dense`]. Checkpoints
+/// from before it (row-major weights, no entry) would load into scrambled networks, so they
+/// are refused.
+const WEIGHT_LAYOUT: &str = "panels32";
+
 fn bad(msg: impl Into<String>) -> LearnError {
     LearnError::Checkpoint(msg.into())
 }
@@ -59,7 +67,9 @@ impl CheckpointWriter {
     }
 
     /// The safetensors bytes.
-    pub fn into_bytes(self) -> Result<Vec<u8>, LearnError> {
+    pub fn into_bytes(mut self) -> Result<Vec<u8>, LearnError> {
+        self.meta
+            .insert(WEIGHT_LAYOUT_KEY.to_owned(), WEIGHT_LAYOUT.to_owned());
         let views = self
             .tensors
             .iter()
@@ -84,6 +94,18 @@ impl Checkpoint {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LearnError> {
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| bad(e.to_string()))?;
         let meta = header.metadata().clone().unwrap_or_default();
+        match meta.get(WEIGHT_LAYOUT_KEY).map(String::as_str) {
+            Some(WEIGHT_LAYOUT) => {}
+            found => {
+                return Err(bad(format!(
+                    "weights are laid out as {}, this dojo reads {WEIGHT_LAYOUT:?}; \
+                     the checkpoint was written by an older dojo and cannot be resumed",
+                    found.map_or("row-major (no weight_layout entry)".to_owned(), |f| {
+                        format!("{f:?}")
+                    })
+                )));
+            }
+        }
         let st = SafeTensors::deserialize(bytes).map_err(|e| bad(e.to_string()))?;
         let tensors = st
             .tensors()
@@ -168,5 +190,29 @@ impl Checkpoint {
             Some((dtype, _)) => Err(bad(format!("{name} is {dtype:?}, expected U8"))),
             None => Err(bad(format!("missing tensor {name}"))),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoints_name_their_weight_layout_and_older_ones_are_refused() {
+        let mut w = CheckpointWriter::new();
+        w.f32("actor.params", &[1.0, 2.0]);
+        let bytes = w.into_bytes().expect("serialise");
+        let c = Checkpoint::from_bytes(&bytes).expect("parse");
+        assert_eq!(c.f32("actor.params").expect("tensor"), [1.0, 2.0]);
+
+        // What a dojo before the panel form wrote: the same file without the entry.
+        let view = TensorView::new(Dtype::F32, vec![2], &bytes[bytes.len() - 8..]).expect("view");
+        let legacy = safetensors::serialize([("actor.params", view)], None).expect("serialise");
+        let err = Checkpoint::from_bytes(&legacy).expect_err("a row-major checkpoint");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("row-major") && msg.contains("older dojo"),
+            "{msg}"
+        );
     }
 }

@@ -774,15 +774,16 @@ impl Ppo {
             net.params_mut()[dst].copy_from_slice(&self.policy.params()[src]);
         }
         let (src, dst) = (self.policy.layer_range(last), net.layer_range(last));
-        let n_in = self.policy.layers()[last].in_features;
+        let (from_layer, to_layer) = (self.policy.layers()[last], net.layers()[last]);
+        let n_in = from_layer.in_features;
         let from = &self.policy.params()[src];
         let mut params = net.params_mut();
         let to = &mut params[dst];
-        // Weights are stored [in, out], then the bias.
+        // The means' weights are copied, the log-std weights are zero; the biases follow.
         for i in 0..n_in {
             for j in 0..a {
-                to[i * 2 * a + j] = from[i * a + j];
-                to[i * 2 * a + a + j] = 0.0;
+                to[to_layer.weight_index(i, j)] = from[from_layer.weight_index(i, j)];
+                to[to_layer.weight_index(i, a + j)] = 0.0;
             }
         }
         for j in 0..a {

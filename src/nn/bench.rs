@@ -129,7 +129,16 @@ pub fn kernel_rate(size: usize, measure: Duration) -> Option<GemmBench> {
             cs: 1,
         };
         let epilogue = super::kernel::Epilogue::Store;
-        super::kernel::gemm_packed(&mut c, size, a, &packed, size, size, size, epilogue);
+        super::kernel::gemm_packed(
+            &mut c,
+            super::kernel::Layout::Rows { ld: size },
+            a,
+            &packed,
+            size,
+            size,
+            size,
+            epilogue,
+        );
         black_box(&mut c);
     });
     Some(square_product_bench(size, 1, timing))
@@ -142,6 +151,7 @@ pub fn gemm_rate(size: usize, threads: usize, measure: Duration) -> GemmBench {
     let timing = time_per_call(measure, || {
         matmul(
             &mut c,
+            size,
             Mat::row_major(black_box(&a), size, size),
             Mat::row_major(black_box(&b), size, size),
             false,

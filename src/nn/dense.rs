@@ -1,21 +1,29 @@
 //! One fully connected layer, `y = f(x W + b)`, with an explicit backward pass.
 //!
-//! Layout (row-major everywhere):
-//! - a batch of inputs `x` is `[batch, in]`, outputs `y` are `[batch, out]`;
-//! - the layer's parameters are one slice `[W | b]`, `W` stored `[in, out]` (the transpose
-//!   of PyTorch's `nn.Linear.weight`, which is `[out, in]`), then `b` `[out]`.
+//! Layout:
+//! - a batch of inputs `x` is `[batch, in]`, outputs `y` are `[batch, out]`, row-major;
+//! - the layer's parameters are one slice `[W | b]`: `W` (`[in, out]`, the transpose of
+//!   PyTorch's `nn.Linear.weight`) in the kernels' panel form, then `b` `[out]`.
 //!
-//! `W` is stored `[in, out]` because then every product keeps the long dimension contiguous:
-//! measured with gemm 0.19, the weight gradient of a 4 -> 256 input layer at batch 256 takes
-//! 4.6 us this way against 25 us with PyTorch's layout, and the 256 x 256 products are equal.
-//! The safetensors code transposes to PyTorch's layout on save and back on load.
+//! The panel form cuts `W`'s columns into panels of 32 (the last one narrower when `out` is
+//! not a multiple of 32), each stored as `in` rows of its width, panel after panel; for
+//! `out <= 32` that is plain row-major. It is the form the matrix kernels read their vector
+//! operand in, so a forward pass reads the weights where they are stored, and a weight-gradient
+//! product writes `dW` straight into it. Keeping `W` row-major instead cost one repacking
+//! sweep of every layer after each optimiser step and Polyak update: 0.22-0.27 ms of a 4 ms
+//! 256x256 SAC update (measured by skipping it). [`Dense::weight_index`] says where `W[i, o]`
+//! lies; [`Dense::weights_from_rows`] and [`Dense::weights_to_rows`] convert at the edges
+//! (initialisation, safetensors). The form does not depend on the CPU, so checkpoints move
+//! between machines with and without the kernels.
 //!
 //! Two paths compute the same products:
-//! - the public methods below take only caller slices and call the `gemm` crate;
-//! - the `*_packed` methods, which [`crate::nn::Mlp`] uses, take a [`DensePack`] (the weights
-//!   rearranged for the AVX-512 kernels of `kernel.rs`, rebuilt after each change of the
-//!   weights) and fuse the bias, ReLU and the derivative of the layer below into the products.
-//!   Without AVX-512 the pack is empty and they fall back to the first path.
+//! - the public methods below take only caller slices and call the `gemm` crate, one call per
+//!   panel;
+//! - the `*_packed` methods, which [`crate::nn::Mlp`] uses, run the AVX-512 kernels of
+//!   `kernel.rs` and fuse the bias, ReLU and the derivative of the layer below into the
+//!   products. They take a [`DensePack`]: the few rearrangements of the weights that the
+//!   stored form does not serve (`W^T` for input gradients, rebuilt after each change of the
+//!   weights). Without AVX-512 the pack is empty and they fall back to the first path.
 //!
 //! The layer holds only its shape; parameters, gradients and activations live in caller
 //! slices, so an [`crate::nn::Mlp`] can keep all of them in flat vectors.
@@ -24,28 +32,26 @@ use serde::{Deserialize, Serialize};
 
 use super::activation::Activation;
 use super::gemm::{Mat, matmul, parallelism};
-use super::kernel::{self, Aligned, Epilogue, Strided};
+use super::kernel::{self, Aligned, Epilogue, Layout, NR, Strided};
 
-/// Whether a dimension is too narrow for packed panels (a critic's single output, a 3-wide
+/// Whether a dimension is too narrow for the panel kernels (a critic's single output, a 3-wide
 /// observation): those products go through dot products instead.
 fn narrow(n: usize) -> bool {
     n < 16
 }
 
-/// One layer's weights rearranged for the AVX-512 kernels; empty when they are unavailable.
+/// The rearranged weights one layer's kernels need besides the stored panels; empty (and
+/// not `ready`) when the kernels are unavailable.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub(crate) struct DensePack {
-    /// `W` in panels for the forward product, or `W^T` (`[out, in]`) for a narrow output.
+    /// `W^T` (`[out, in]`) for a narrow output's dot products; empty for a wide output, whose
+    /// forward product reads the stored panels.
     forward: Aligned,
-    /// `W^T` in panels for the input gradient; empty for a narrow input (which reads `W`).
+    /// For the input gradient: `W^T` in panel form for a wide input, `W` row-major for a narrow
+    /// input's dot products; empty for a network without backward passes.
     input_grad: Aligned,
-}
-
-impl DensePack {
-    /// Whether the packed kernels can be used.
-    fn ready(&self) -> bool {
-        !self.forward.is_empty()
-    }
+    /// Whether the kernels run on this CPU.
+    ready: bool,
 }
 
 /// The activation derivative fused into an input gradient: that of the layer below, whose
@@ -89,8 +95,38 @@ impl Dense {
         self.weight_len() + self.out_features
     }
 
+    /// Where weight `W[i, o]` (input `i`, output `o`) lies in this layer's parameter slice.
+    pub fn weight_index(&self, i: usize, o: usize) -> usize {
+        kernel::panel_index(self.in_features, self.out_features, i, o)
+    }
+
+    /// Stores `rows` (`W` row-major, `[in, out]`) into `w`, the weights' part of this layer's
+    /// parameter slice.
+    pub fn weights_from_rows(&self, rows: &[f32], w: &mut [f32]) {
+        let n_out = self.out_features;
+        for (i, row) in rows[..self.weight_len()].chunks_exact(n_out).enumerate() {
+            for (o, &v) in row.iter().enumerate() {
+                w[self.weight_index(i, o)] = v;
+            }
+        }
+    }
+
+    /// `W` row-major (`[in, out]`) from `w`, the weights' part of this layer's parameter slice.
+    pub fn weights_to_rows(&self, w: &[f32]) -> Vec<f32> {
+        let n_out = self.out_features;
+        (0..self.weight_len())
+            .map(|k| w[self.weight_index(k / n_out, k % n_out)])
+            .collect()
+    }
+
+    /// The panels of `W`: each one's first column and width.
+    fn panels(&self) -> impl Iterator<Item = (usize, usize)> {
+        let n = self.out_features;
+        (0..n.div_ceil(NR)).map(move |j| (j * NR, kernel::panel_width(n, j)))
+    }
+
     /// An empty-or-sized pack for this layer: sized when the AVX-512 kernels are available,
-    /// with input-gradient panels if `backward`.
+    /// with what input gradients need if `backward`.
     pub(crate) fn new_pack(&self, backward: bool) -> DensePack {
         if !kernel::available() {
             return DensePack::default();
@@ -99,45 +135,49 @@ impl Dense {
         DensePack {
             forward: Aligned::zeros(forward),
             input_grad: Aligned::zeros(input_grad),
+            ready: true,
         }
     }
 
-    /// Floats in this layer's pack where the kernels run: forward panels, and input-gradient
-    /// panels if `backward`.
+    /// Floats in this layer's pack where the kernels run: `W^T` for a narrow output, and the
+    /// input-gradient operand if `backward`.
     pub(crate) fn pack_lens(&self, backward: bool) -> (usize, usize) {
-        let (n_in, n_out) = (self.in_features, self.out_features);
-        let forward = if narrow(n_out) {
-            n_in * n_out
+        let forward = if narrow(self.out_features) {
+            self.weight_len()
         } else {
-            kernel::packed_len(n_in, n_out)
-        };
-        let input_grad = if narrow(n_in) || !backward {
             0
-        } else {
-            kernel::packed_len(n_out, n_in)
         };
+        let input_grad = if backward { self.weight_len() } else { 0 };
         (forward, input_grad)
     }
 
     /// Rewrites `pack` from `params` (this layer's `[W | b]`); does nothing to an empty pack.
     pub(crate) fn repack(&self, params: &[f32], pack: &mut DensePack) {
-        if !pack.ready() {
+        if !pack.ready {
             return;
         }
         let (n_in, n_out) = (self.in_features, self.out_features);
         let w = &params[..self.weight_len()];
-        if narrow(n_out) {
+        if !pack.forward.is_empty() {
+            // A narrow output is a single panel: `w` is row-major.
             for (o, row) in pack.forward.chunks_exact_mut(n_in).enumerate() {
                 for (i, v) in row.iter_mut().enumerate() {
                     *v = w[i * n_out + o];
                 }
             }
-        } else {
-            kernel::pack_rows(&mut pack.forward, w, n_out, n_in, n_out, None);
         }
-        if !pack.input_grad.is_empty() {
-            // B[o, i] = W[i, o]: the rows of the source are W's rows, one per input.
-            kernel::pack_transposed(&mut pack.input_grad, w, n_out, n_out, n_in);
+        if pack.input_grad.is_empty() {
+            return;
+        }
+        if narrow(n_in) {
+            for (i, row) in pack.input_grad.chunks_exact_mut(n_out).enumerate() {
+                for (o, v) in row.iter_mut().enumerate() {
+                    *v = w[self.weight_index(i, o)];
+                }
+            }
+        } else {
+            // B[o, i] = W[i, o], gathered from the stored panels.
+            kernel::pack_transposed(&mut pack.input_grad, w, Layout::Panels, n_out, n_in);
         }
     }
 
@@ -150,7 +190,7 @@ impl Dense {
         output: &mut [f32],
         batch: usize,
     ) {
-        if !pack.ready() {
+        if !pack.ready {
             return self.forward(params, input, output, batch, 1);
         }
         let (n_in, n_out) = (self.in_features, self.out_features);
@@ -179,7 +219,9 @@ impl Dense {
                 rs: n_in,
                 cs: 1,
             };
-            kernel::gemm_packed(y, n_out, x, &pack.forward, batch, n_in, n_out, epilogue);
+            let w = &params[..self.weight_len()];
+            let y_layout = Layout::Rows { ld: n_out };
+            kernel::gemm_packed(y, y_layout, x, w, batch, n_in, n_out, epilogue);
         }
         self.activation.apply_tanh_in_place(y);
     }
@@ -200,7 +242,7 @@ impl Dense {
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let grads = &mut grads[..self.num_params()];
-        if !pack.ready() {
+        if !pack.ready {
             if overwrite {
                 grads.fill(0.0);
             }
@@ -212,7 +254,7 @@ impl Dense {
             d_b.fill(0.0);
         }
         if narrow(n_out) {
-            // The dot-product path only adds.
+            // The dot-product path only adds; a narrow output's `dW` is row-major.
             if overwrite {
                 d_w.fill(0.0);
             }
@@ -231,7 +273,16 @@ impl Dense {
             } else {
                 Epilogue::Accumulate
             };
-            kernel::gemm_packed(d_w, n_out, x, scratch, n_in, batch, n_out, epilogue);
+            kernel::gemm_packed(
+                d_w,
+                Layout::Panels,
+                x,
+                scratch,
+                n_in,
+                batch,
+                n_out,
+                epilogue,
+            );
         }
     }
 
@@ -248,7 +299,7 @@ impl Dense {
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let d_x = &mut d_input[..batch * n_in];
-        if !pack.ready() || (!narrow(n_in) && pack.input_grad.is_empty()) {
+        if !pack.ready || pack.input_grad.is_empty() {
             self.input_grad(params, d_pre, d_x, batch, 1);
             if let Some(below) = below {
                 below
@@ -267,7 +318,7 @@ impl Dense {
         };
         let d_pre = &d_pre[..batch * n_out];
         if narrow(n_in) {
-            let w = &params[..self.weight_len()];
+            let w = &pack.input_grad;
             kernel::dot_rows(
                 d_x, n_in, d_pre, n_out, w, n_out, batch, n_out, n_in, epilogue,
             );
@@ -279,7 +330,7 @@ impl Dense {
             };
             kernel::gemm_packed(
                 d_x,
-                n_in,
+                Layout::Rows { ld: n_in },
                 dz,
                 &pack.input_grad,
                 batch,
@@ -308,13 +359,11 @@ impl Dense {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let (w, b) = params[..self.num_params()].split_at(self.weight_len());
         let y = &mut output[..batch * n_out];
-        matmul(
-            y,
-            Mat::row_major(&input[..batch * n_in], batch, n_in),
-            Mat::row_major(w, n_in, n_out),
-            false,
-            parallelism(threads),
-        );
+        let x = Mat::row_major(&input[..batch * n_in], batch, n_in);
+        for (c0, width) in self.panels() {
+            let panel = Mat::row_major(&w[c0 * n_in..(c0 + width) * n_in], n_in, width);
+            matmul(&mut y[c0..], n_out, x, panel, false, parallelism(threads));
+        }
         self.activation.apply_with_bias(y, b);
     }
 
@@ -346,13 +395,12 @@ impl Dense {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let (d_w, d_b) = grads[..self.num_params()].split_at_mut(self.weight_len());
         let d_pre = &d_pre[..batch * n_out];
-        matmul(
-            d_w,
-            Mat::row_major(&input[..batch * n_in], batch, n_in).t(),
-            Mat::row_major(d_pre, batch, n_out),
-            true,
-            parallelism(threads),
-        );
+        let x_t = Mat::row_major(&input[..batch * n_in], batch, n_in).t();
+        for (c0, width) in self.panels() {
+            let dz = Mat::columns(d_pre, n_out, batch, c0, width);
+            let d_panel = &mut d_w[c0 * n_in..(c0 + width) * n_in];
+            matmul(d_panel, width, x_t, dz, true, parallelism(threads));
+        }
         column_sums(d_pre, d_b);
     }
 
@@ -367,13 +415,13 @@ impl Dense {
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let w = &params[..self.weight_len()];
-        matmul(
-            &mut d_input[..batch * n_in],
-            Mat::row_major(&d_pre[..batch * n_out], batch, n_out),
-            Mat::row_major(w, n_in, n_out).t(),
-            false,
-            parallelism(threads),
-        );
+        let d_x = &mut d_input[..batch * n_in];
+        // dz W^T, summed over W's panels.
+        for (c0, width) in self.panels() {
+            let dz = Mat::columns(&d_pre[..batch * n_out], n_out, batch, c0, width);
+            let panel_t = Mat::row_major(&w[c0 * n_in..(c0 + width) * n_in], n_in, width).t();
+            matmul(d_x, n_in, dz, panel_t, c0 > 0, parallelism(threads));
+        }
     }
 }
 

@@ -29,6 +29,23 @@ impl<'a> Mat<'a> {
         }
     }
 
+    /// Columns `col0..col0 + cols` of a row-major matrix with row stride `ld`.
+    pub(crate) fn columns(
+        data: &'a [f32],
+        ld: usize,
+        rows: usize,
+        col0: usize,
+        cols: usize,
+    ) -> Self {
+        Self {
+            data: data.get(col0..).unwrap_or_default(),
+            rows,
+            cols,
+            row_stride: ld,
+            col_stride: 1,
+        }
+    }
+
     /// The transpose, as a view (no data moves).
     pub(crate) fn t(self) -> Self {
         Self {
@@ -50,8 +67,8 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`), `dst` row-major and
-/// contiguous with shape `[lhs.rows, rhs.cols]`.
+/// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`), `dst` row-major with shape
+/// `[lhs.rows, rhs.cols]` and row stride `ldd`.
 ///
 /// # Panics
 ///
@@ -59,6 +76,7 @@ impl<'a> Mat<'a> {
 /// caller's shapes, never data-dependent.
 pub(crate) fn matmul(
     dst: &mut [f32],
+    ldd: usize,
     lhs: Mat<'_>,
     rhs: Mat<'_>,
     accumulate: bool,
@@ -70,10 +88,13 @@ pub(crate) fn matmul(
         lhs.in_bounds() && rhs.in_bounds(),
         "matmul: operand out of bounds"
     );
-    assert!(dst.len() >= m * n, "matmul: destination too short");
     if m == 0 || n == 0 {
         return;
     }
+    assert!(
+        ldd >= n && dst.len() >= (m - 1) * ldd + n,
+        "matmul: destination too short"
+    );
     // SAFETY: all three operands were bounds-checked above for every index gemm reads or
     // writes; `dst` is borrowed mutably so it cannot alias `lhs` or `rhs`.
     // gemm computes dst := alpha * dst + beta * lhs * rhs, reading dst only if `read_dst`.
@@ -84,7 +105,7 @@ pub(crate) fn matmul(
             k,
             dst.as_mut_ptr(),
             1,
-            n as isize,
+            ldd as isize,
             accumulate,
             lhs.data.as_ptr(),
             lhs.col_stride as isize,
@@ -152,12 +173,12 @@ mod tests {
             for (lhs, rhs) in cases {
                 let want = naive(lhs, rhs);
                 let mut got = vec![f32::NAN; m * n];
-                matmul(&mut got, lhs, rhs, false, Parallelism::None);
+                matmul(&mut got, n, lhs, rhs, false, Parallelism::None);
                 for (g, w) in got.iter().zip(&want) {
                     assert!((g - w).abs() < 1e-4, "{m}x{k}x{n}: {g} vs {w}");
                 }
                 // Accumulating adds the product once more.
-                matmul(&mut got, lhs, rhs, true, Parallelism::None);
+                matmul(&mut got, n, lhs, rhs, true, Parallelism::None);
                 for (g, w) in got.iter().zip(&want) {
                     assert!((g - 2.0 * w).abs() < 2e-4);
                 }

@@ -39,7 +39,7 @@ impl Init {
         }
     }
 
-    /// Fills one layer's `[W | b]` (W stored `[in, out]`, see [`Dense`]).
+    /// Fills one layer's `[W | b]` (W in the layer's panel form, see [`Dense`]).
     pub(crate) fn fill_layer<R: Rng + ?Sized>(
         self,
         layer: &Dense,
@@ -53,7 +53,12 @@ impl Init {
             Init::TorchDefault => {
                 // kaiming_uniform_(a = sqrt(5)) works out to exactly 1/sqrt(fan_in).
                 let bound = 1.0 / (n_in as f32).sqrt();
-                for v in w.iter_mut().chain(b.iter_mut()) {
+                // Drawn in `[in, out]` row order, then the bias, whatever the stored form.
+                let rows: Vec<f32> = (0..w.len())
+                    .map(|_| rng.random_range(-bound..bound))
+                    .collect();
+                layer.weights_from_rows(&rows, w);
+                for v in b.iter_mut() {
                     *v = rng.random_range(-bound..bound);
                 }
             }
@@ -66,7 +71,7 @@ impl Init {
                 let torch_w = orthogonal(n_out, n_in, gain, rng);
                 for o in 0..n_out {
                     for i in 0..n_in {
-                        w[i * n_out + o] = torch_w[o * n_in + i];
+                        w[layer.weight_index(i, o)] = torch_w[o * n_in + i];
                     }
                 }
                 b.fill(0.0);

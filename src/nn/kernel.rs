@@ -150,20 +150,50 @@ fn fits(len: usize, rows: usize, cols: usize, ld: usize) -> bool {
     rows == 0 || (ld >= cols && len >= (rows - 1) * ld + cols)
 }
 
-/// Width of panel `j` of a packed `n`-column matrix: [`NR`], or 16 for a last panel that has
-/// 16 columns or fewer (so it is computed with one vector instead of two).
-fn panel_width(n: usize, j: usize) -> usize {
-    if n - j * NR > 16 { NR } else { 16 }
+/// Width of panel `j` of an `n`-column matrix in panel form: [`NR`], or the columns left for
+/// the last panel.
+pub(crate) fn panel_width(n: usize, j: usize) -> usize {
+    (n - j * NR).min(NR)
 }
 
-/// Length of the packed form of a `k x n` matrix.
+/// Length of the panel form of a `k x n` matrix: exactly its `k * n` elements (a permutation,
+/// no padding), so a layer's weights can be stored in it.
 pub(crate) fn packed_len(k: usize, n: usize) -> usize {
-    n.div_ceil(NR) * NR * k
+    k * n
 }
 
-/// Packs `B[p, c] = src[p * ld + c]` (`k x n`, row-major) into panels, zero-padded; with
-/// `col_sums`, also adds each column's sum over `p` to it (the bias gradient, summed row by
-/// row as before packing existed, so its rounding is unchanged).
+/// Where element `(p, c)` of a `k x n` matrix lies in its panel form.
+///
+/// The panel form cuts the columns into panels of [`NR`] (the last one narrower if `n` is not
+/// a multiple), each stored as `k` contiguous rows of its width, panel after panel. For
+/// `n <= NR` it is plain row-major.
+pub(crate) fn panel_index(k: usize, n: usize, p: usize, c: usize) -> usize {
+    let j = c / NR;
+    j * NR * k + p * panel_width(n, j) + c % NR
+}
+
+/// How a matrix operand is laid out in its slice.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Layout {
+    /// Row-major with row stride `ld`.
+    Rows { ld: usize },
+    /// The panel form (see [`panel_index`]).
+    Panels,
+}
+
+impl Layout {
+    /// Whether a `rows x cols` matrix in this layout lies in a slice of `len` floats.
+    fn fits(self, len: usize, rows: usize, cols: usize) -> bool {
+        match self {
+            Layout::Rows { ld } => fits(len, rows, cols, ld),
+            Layout::Panels => len >= rows * cols,
+        }
+    }
+}
+
+/// Packs `B[p, c] = src[p * ld + c]` (`k x n`, row-major) into panel form; with `col_sums`,
+/// also adds each column's sum over `p` to it (the bias gradient, summed row by row as before
+/// packing existed, so its rounding is unchanged).
 ///
 /// # Panics
 ///
@@ -185,9 +215,9 @@ pub(crate) fn pack_rows(
         assert!(s.len() >= n, "pack_rows: column sums too short");
     }
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); loads are masked to the first
-    // `n` columns of the first `k` rows of `src`, stores go inside the panels, all inside the
-    // slices by the assertions above.
+    // SAFETY: AVX-512F is present (callers check `available`); loads and stores are masked to
+    // the first `n` columns of the first `k` rows of `src` and to the panels' widths in `dst`,
+    // all inside the slices by the assertions above.
     unsafe {
         pack_rows_avx512(dst, src, ld, k, n, col_sums)
     }
@@ -207,7 +237,7 @@ unsafe fn pack_rows_avx512(
     unsafe {
         for j in 0..n.div_ceil(NR) {
             let (w, c0) = (panel_width(n, j), j * NR);
-            for v in 0..w / 16 {
+            for v in 0..w.div_ceil(16) {
                 let c = c0 + 16 * v;
                 let mask = lane_mask(n - c);
                 let out = dst.as_mut_ptr().add(c0 * k + 16 * v);
@@ -220,7 +250,7 @@ unsafe fn pack_rows_avx512(
                 };
                 for p in 0..k {
                     let x = _mm512_maskz_loadu_ps(mask, from.add(p * ld));
-                    _mm512_storeu_ps(out.add(p * w), x);
+                    _mm512_mask_storeu_ps(out.add(p * w), mask, x);
                     sum = _mm512_add_ps(sum, x);
                 }
                 if let Some(s) = sums {
@@ -231,59 +261,75 @@ unsafe fn pack_rows_avx512(
     }
 }
 
-/// Packs the transpose, `B[p, c] = src[c * ld + p]` (`B` is `k x n`, `src` is `n x k`
-/// row-major with row stride `ld`), into panels, zero-padded.
+/// Packs the transpose into panel form: `B[p, c] = src[c, p]`, where `B` is `k x n` and `src`
+/// is the `n x k` matrix laid out as `layout` says.
 ///
 /// # Panics
 ///
 /// If a slice is shorter than the shapes say, or `16 * ld` overflows an `i32` (gather offsets).
-pub(crate) fn pack_transposed(dst: &mut [f32], src: &[f32], ld: usize, k: usize, n: usize) {
+pub(crate) fn pack_transposed(dst: &mut [f32], src: &[f32], layout: Layout, k: usize, n: usize) {
     assert!(
         dst.len() >= packed_len(k, n),
         "pack_transposed: destination too short"
     );
     assert!(
-        fits(src.len(), n, k, ld),
+        layout.fits(src.len(), n, k),
         "pack_transposed: source too short"
     );
-    assert!(
-        16 * ld <= i32::MAX as usize,
-        "pack_transposed: stride too large"
-    );
+    if let Layout::Rows { ld } = layout {
+        assert!(
+            16 * ld <= i32::MAX as usize,
+            "pack_transposed: stride too large"
+        );
+    }
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); every gather reads
-    // `src[(c0 + 16 v + i) * ld + p]` only for lanes with `c0 + 16 v + i < n` and `p < k`, inside
-    // `src` by the assertion above; every store writes inside the panel, inside `dst`.
+    // SAFETY: AVX-512F is present (callers check `available`); every gather reads `src[c, p]`
+    // only for lanes with `c < n` and `p < k`, inside `src` by the assertion above; every store
+    // is masked to its panel's width, inside `dst`.
     unsafe {
-        pack_transposed_avx512(dst, src, ld, k, n)
+        pack_transposed_avx512(dst, src, layout, k, n)
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn pack_transposed_avx512(dst: &mut [f32], src: &[f32], ld: usize, k: usize, n: usize) {
+unsafe fn pack_transposed_avx512(dst: &mut [f32], src: &[f32], layout: Layout, k: usize, n: usize) {
+    if k == 0 || n == 0 {
+        return;
+    }
     // SAFETY: see `pack_transposed`.
     unsafe {
-        let lanes = _mm512_mullo_epi32(
-            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-            _mm512_set1_epi32(ld as i32),
-        );
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let lanes = |stride: usize| _mm512_mullo_epi32(iota, _mm512_set1_epi32(stride as i32));
+        // `src[c, p]` is `src[at(p) + c * stride(p)]`: one gather stride per source column.
+        let (full, last) = match layout {
+            Layout::Rows { ld } => (lanes(ld), lanes(ld)),
+            Layout::Panels => (lanes(NR), lanes(panel_width(k, (k - 1) / NR))),
+        };
+        let last_panel = k.saturating_sub(1) / NR;
         for j in 0..n.div_ceil(NR) {
             let (w, c0) = (panel_width(n, j), j * NR);
-            for v in 0..w / 16 {
-                // A 32-wide panel has more than 16 columns, so each of its vectors has some.
+            for v in 0..w.div_ceil(16) {
                 let c = c0 + 16 * v;
                 let mask = lane_mask(n - c);
-                let base = src.as_ptr().add(c * ld);
                 let out = dst.as_mut_ptr().add(c0 * k + 16 * v);
                 for p in 0..k {
+                    let (at, stride) = match layout {
+                        Layout::Rows { ld } => (c * ld + p, full),
+                        Layout::Panels => {
+                            let q = p / NR;
+                            let s = panel_width(k, q);
+                            let stride = if q == last_panel { last } else { full };
+                            (q * NR * n + c * s + p % NR, stride)
+                        }
+                    };
                     let x = _mm512_mask_i32gather_ps::<4>(
                         _mm512_setzero_ps(),
                         mask,
-                        lanes,
-                        base.add(p),
+                        stride,
+                        src.as_ptr().add(at),
                     );
-                    _mm512_storeu_ps(out.add(p * w), x);
+                    _mm512_mask_storeu_ps(out.add(p * w), mask, x);
                 }
             }
         }
@@ -312,8 +358,9 @@ pub(crate) struct Strided<'a> {
     pub cs: usize,
 }
 
-/// `C = epilogue(A B)`: `A` is `m x k` (strided), `B` is `k x n` packed by [`pack_rows`] or
-/// [`pack_transposed`], `C` is row-major with row stride `ldc`.
+/// `C = epilogue(A B)`: `A` is `m x k` (strided), `B` is `k x n` in panel form (packed by
+/// [`pack_rows`] or [`pack_transposed`], or a layer's stored weights), `C` laid out as
+/// `c_layout` says.
 ///
 /// # Panics
 ///
@@ -321,7 +368,7 @@ pub(crate) struct Strided<'a> {
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm_packed(
     c: &mut [f32],
-    ldc: usize,
+    c_layout: Layout,
     a: Strided<'_>,
     b: &[f32],
     m: usize,
@@ -332,7 +379,7 @@ pub(crate) fn gemm_packed(
     if m == 0 || n == 0 {
         return;
     }
-    assert!(fits(c.len(), m, n, ldc), "gemm_packed: C too short");
+    assert!(c_layout.fits(c.len(), m, n), "gemm_packed: C too short");
     assert!(
         k == 0 || a.data.len() > (m - 1) * a.rs + (k - 1) * a.cs,
         "gemm_packed: A too short"
@@ -345,9 +392,9 @@ pub(crate) fn gemm_packed(
     #[cfg(target_arch = "x86_64")]
     // SAFETY: AVX-512F is present (callers check `available`); the assertions above cover
     // every element the tiles read from `A`, `B` and the epilogue operand and every element
-    // they write to `C` (stores are masked to the first `n` columns of each row).
+    // they write to `C` (loads from a narrow last panel and stores are masked to its columns).
     unsafe {
-        gemm_packed_avx512(c, ldc, a, b, m, k, n, epilogue)
+        gemm_packed_avx512(c, c_layout, a, b, m, k, n, epilogue)
     }
 }
 
@@ -356,7 +403,7 @@ pub(crate) fn gemm_packed(
 #[allow(clippy::too_many_arguments)]
 unsafe fn gemm_packed_avx512(
     c: &mut [f32],
-    ldc: usize,
+    c_layout: Layout,
     a: Strided<'_>,
     b: &[f32],
     m: usize,
@@ -364,28 +411,68 @@ unsafe fn gemm_packed_avx512(
     n: usize,
     epilogue: Epilogue<'_>,
 ) {
-    let out = Out {
-        c: c.as_mut_ptr(),
-        ldc,
-        n,
-        epilogue,
-    };
     // SAFETY: see `gemm_packed`.
     unsafe {
         for j in 0..n.div_ceil(NR) {
-            let c0 = j * NR;
-            let panel = b.as_ptr().add(c0 * k);
-            let wide = panel_width(n, j) == NR;
+            let (w, c0) = (panel_width(n, j), j * NR);
+            let panel = Panel {
+                data: b.as_ptr().add(c0 * k),
+                stride: w,
+                last: lane_mask(w - 16 * ((w - 1) / 16)),
+            };
+            let (start, ldc) = match c_layout {
+                Layout::Rows { ld } => (c0, ld),
+                Layout::Panels => (c0 * m, w),
+            };
+            let out = Out {
+                c: c.as_mut_ptr().add(start),
+                ldc,
+                col0: c0,
+                n,
+                epilogue,
+            };
             // The layout is a compile-time parameter so that each tile addresses `A` with
             // constant offsets where it can (measured: 176 against 160 GFLOP/s on 256^3).
-            match (a.cs == 1, a.rs == 1, wide) {
-                (true, _, true) => panel_rows::<ROWS, 2>(&out, a, panel, m, k, c0),
-                (true, _, false) => panel_rows::<ROWS, 1>(&out, a, panel, m, k, c0),
-                (false, true, true) => panel_rows::<COLS, 2>(&out, a, panel, m, k, c0),
-                (false, true, false) => panel_rows::<COLS, 1>(&out, a, panel, m, k, c0),
-                (false, false, true) => panel_rows::<STRIDED, 2>(&out, a, panel, m, k, c0),
-                (false, false, false) => panel_rows::<STRIDED, 1>(&out, a, panel, m, k, c0),
+            match (a.cs == 1, a.rs == 1) {
+                (true, _) => panel_of_width::<ROWS>(&out, a, panel, m, k, c0),
+                (false, true) => panel_of_width::<COLS>(&out, a, panel, m, k, c0),
+                (false, false) => panel_of_width::<STRIDED>(&out, a, panel, m, k, c0),
             }
+        }
+    }
+}
+
+/// One panel of `B` as the tiles read it.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Panel {
+    /// Its first row.
+    data: *const f32,
+    /// Floats per row: its width.
+    stride: usize,
+    /// The lanes of its last vector that hold columns.
+    last: u16,
+}
+
+/// A panel's row tiles, compiled for its width: a full panel of two vectors or one of
+/// exactly one vector reads with constant strides and no masks; a narrower last panel masks.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn panel_of_width<const L: u8>(
+    out: &Out<'_>,
+    a: Strided<'_>,
+    panel: Panel,
+    m: usize,
+    k: usize,
+    c0: usize,
+) {
+    // SAFETY: the caller's contract, passed on.
+    unsafe {
+        match panel.stride {
+            NR => panel_rows::<L, 2, false>(out, a, panel, m, k, c0),
+            16 => panel_rows::<L, 1, false>(out, a, panel, m, k, c0),
+            w if w > 16 => panel_rows::<L, 2, true>(out, a, panel, m, k, c0),
+            _ => panel_rows::<L, 1, true>(out, a, panel, m, k, c0),
         }
     }
 }
@@ -399,10 +486,10 @@ const STRIDED: u8 = 2;
 /// All row tiles of one panel: `MR` rows at a time, then one shorter tile.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn panel_rows<const L: u8, const V: usize>(
+unsafe fn panel_rows<const L: u8, const V: usize, const MASKED: bool>(
     out: &Out<'_>,
     a: Strided<'_>,
-    panel: *const f32,
+    panel: Panel,
     m: usize,
     k: usize,
     c0: usize,
@@ -413,12 +500,13 @@ unsafe fn panel_rows<const L: u8, const V: usize>(
         let mut i = 0;
         while i + MR <= m {
             let a_i = a.data.as_ptr().add(i * a.rs);
-            out.store::<MR, V>(tile::<L, MR, V>(k, a_i, a.rs, a.cs, panel), i, c0);
+            let acc = tile::<L, MR, V, MASKED>(k, a_i, a.rs, a.cs, panel);
+            out.store::<MR, V>(acc, i, c0);
             i += MR;
         }
         if i < m {
             let a_i = a.data.as_ptr().add(i * a.rs);
-            tail::<L, V>(m - i, k, a_i, a.rs, a.cs, panel, out, i, c0);
+            tail::<L, V, MASKED>(m - i, k, a_i, a.rs, a.cs, panel, out, i, c0);
         }
     }
 }
@@ -427,13 +515,13 @@ unsafe fn panel_rows<const L: u8, const V: usize>(
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn tail<const L: u8, const V: usize>(
+unsafe fn tail<const L: u8, const V: usize, const MASKED: bool>(
     rows: usize,
     k: usize,
     a: *const f32,
     rs: usize,
     cs: usize,
-    panel: *const f32,
+    panel: Panel,
     out: &Out<'_>,
     row0: usize,
     c0: usize,
@@ -442,7 +530,9 @@ unsafe fn tail<const L: u8, const V: usize>(
         ($($r:literal)*) => {
             match rows {
                 // SAFETY: as for a full tile (the caller's contract), with fewer rows.
-                $($r => unsafe { out.store::<$r, V>(tile::<L, $r, V>(k, a, rs, cs, panel), row0, c0) },)*
+                $($r => unsafe {
+                    out.store::<$r, V>(tile::<L, $r, V, MASKED>(k, a, rs, cs, panel), row0, c0)
+                },)*
                 _ => unreachable!("tail rows are fewer than MR"),
             }
         };
@@ -450,29 +540,35 @@ unsafe fn tail<const L: u8, const V: usize>(
     arms!(1 2 3 4 5 6 7 8 9 10 11 12 13);
 }
 
-/// `R x 16V` block of `A B`: `R` rows of `A` from `a` (strides `rs`, `cs`) times the panel
-/// (`k` rows of `16V` floats).
+/// `R x 16V` block of `A B`: `R` rows of `A` from `a` (strides `rs`, `cs`) times the panel's
+/// `k` rows; `MASKED` for a last panel narrower than `16 V`, whose last vector is partial.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn tile<const L: u8, const R: usize, const V: usize>(
+unsafe fn tile<const L: u8, const R: usize, const V: usize, const MASKED: bool>(
     k: usize,
     a: *const f32,
     rs: usize,
     cs: usize,
-    panel: *const f32,
+    panel: Panel,
 ) -> [[__m512; V]; R] {
-    // SAFETY: the caller guarantees rows `a + r rs + p cs` (r < R, p < k) and `k` panel rows
-    // of `16 V` floats are readable.
+    // SAFETY: the caller guarantees rows `a + r rs + p cs` (r < R, p < k) and the panel's `k`
+    // rows are readable; a masked load reads only the lanes that hold columns.
     unsafe {
         let mut rows = [a; R];
         for (r, row) in rows.iter_mut().enumerate() {
             *row = a.add(r * rs);
         }
+        let stride = if MASKED { panel.stride } else { 16 * V };
         let mut acc = [[_mm512_setzero_ps(); V]; R];
         for p in 0..k {
             let mut bv = [_mm512_setzero_ps(); V];
             for (v, x) in bv.iter_mut().enumerate() {
-                *x = _mm512_loadu_ps(panel.add(p * 16 * V + 16 * v));
+                let at = panel.data.add(p * stride + 16 * v);
+                *x = if MASKED && v + 1 == V {
+                    _mm512_maskz_loadu_ps(panel.last, at)
+                } else {
+                    _mm512_loadu_ps(at)
+                };
             }
             for r in 0..R {
                 let x = _mm512_set1_ps(match L {
@@ -492,8 +588,13 @@ unsafe fn tile<const L: u8, const R: usize, const V: usize>(
 /// Where and how tiles are stored.
 #[cfg(target_arch = "x86_64")]
 struct Out<'a> {
+    /// Where column `col0` of row 0 goes.
     c: *mut f32,
+    /// Row stride of `C` in this panel.
     ldc: usize,
+    /// The panel's first column.
+    col0: usize,
+    /// Columns of `C` in all.
     n: usize,
     epilogue: Epilogue<'a>,
 }
@@ -563,7 +664,7 @@ impl Out<'_> {
                 for (v, &x) in acc_r.iter().enumerate() {
                     let (row, col) = (row0 + r, col0 + 16 * v);
                     let mask = lane_mask(self.n.saturating_sub(col));
-                    let dst = self.c.add(row * self.ldc + col);
+                    let dst = self.c.add(row * self.ldc + (col - self.col0));
                     _mm512_mask_storeu_ps(dst, mask, f(x, dst, mask, (row, col)));
                 }
             }
@@ -855,18 +956,27 @@ mod tests {
                 Epilogue::ReluGrad { y: &y, ld: n },
                 Epilogue::TanhGrad { y: &y, ld: n },
             ];
-            // B packed from its rows, and from the rows of its transpose.
+            // B packed from its rows, and from its transpose stored row-major and in panels.
             let mut packed = vec![f32::NAN; packed_len(k, n)];
             pack_rows(&mut packed, &b, n, k, n, None);
+            for p in 0..k {
+                for c in 0..n {
+                    assert_eq!(packed[panel_index(k, n, p, c)], b[p * n + c]);
+                }
+            }
             let bt: Vec<f32> = (0..n * k).map(|i| b[(i % k) * n + i / k]).collect();
-            let mut packed_t = vec![f32::NAN; packed_len(k, n)];
-            pack_transposed(&mut packed_t, &bt, k, k, n);
-            assert_eq!(
-                packed.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                packed_t.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                "{m}x{k}x{n}: the two packings differ"
-            );
-            // A row-major and column-major.
+            let mut bt_panels = vec![f32::NAN; packed_len(n, k)];
+            pack_rows(&mut bt_panels, &bt, k, n, k, None);
+            for (src, layout) in [(&bt, Layout::Rows { ld: k }), (&bt_panels, Layout::Panels)] {
+                let mut packed_t = vec![f32::NAN; packed_len(k, n)];
+                pack_transposed(&mut packed_t, src, layout, k, n);
+                assert_eq!(
+                    packed.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    packed_t.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    "{m}x{k}x{n}: packing from {layout:?} differs"
+                );
+            }
+            // A row-major and column-major; C row-major and, for a weight gradient, in panels.
             let at: Vec<f32> = (0..k * m).map(|i| a[(i % m) * k + i / m]).collect();
             for (data, rs, cs) in [(&a, k, 1), (&at, 1, m)] {
                 let want = naive(data, rs, cs, &b, m, k, n);
@@ -874,7 +984,27 @@ mod tests {
                     let old = filled(m * n, 5);
                     let mut got = old.clone();
                     let view = Strided { data, rs, cs };
-                    gemm_packed(&mut got, n, view, &packed, m, k, n, epilogue);
+                    gemm_packed(
+                        &mut got,
+                        Layout::Rows { ld: n },
+                        view,
+                        &packed,
+                        m,
+                        k,
+                        n,
+                        epilogue,
+                    );
+                    let mut got_panels = vec![0.0; m * n];
+                    for i in 0..m {
+                        for j in 0..n {
+                            got_panels[panel_index(m, n, i, j)] = old[i * n + j];
+                        }
+                    }
+                    let in_panels = matches!(epilogue, Epilogue::Store | Epilogue::Accumulate);
+                    if in_panels {
+                        let c_layout = Layout::Panels;
+                        gemm_packed(&mut got_panels, c_layout, view, &packed, m, k, n, epilogue);
+                    }
                     for i in 0..m {
                         for j in 0..n {
                             let e = expected(want[i * n + j], epilogue, old[i * n + j], i, j);
@@ -883,6 +1013,10 @@ mod tests {
                                 (g - e).abs() < 1e-4 * (1.0 + e.abs()),
                                 "{m}x{k}x{n} {epilogue:?} ({i}, {j}): {g} vs {e}"
                             );
+                            if in_panels {
+                                let g_panels = got_panels[panel_index(m, n, i, j)];
+                                assert_eq!(g_panels.to_bits(), got[i * n + j].to_bits());
+                            }
                         }
                     }
                 }
@@ -968,7 +1102,16 @@ mod tests {
             rs: k,
             cs: 1,
         };
-        gemm_packed(&mut all, n, view, &packed, m, k, n, Epilogue::Store);
+        gemm_packed(
+            &mut all,
+            Layout::Rows { ld: n },
+            view,
+            &packed,
+            m,
+            k,
+            n,
+            Epilogue::Store,
+        );
         for i in [0, 13, 14, 36] {
             let mut one = vec![0.0; n];
             let view = Strided {
@@ -976,7 +1119,16 @@ mod tests {
                 rs: k,
                 cs: 1,
             };
-            gemm_packed(&mut one, n, view, &packed, 1, k, n, Epilogue::Store);
+            gemm_packed(
+                &mut one,
+                Layout::Rows { ld: n },
+                view,
+                &packed,
+                1,
+                k,
+                n,
+                Epilogue::Store,
+            );
             assert_eq!(one, all[i * n..(i + 1) * n]);
         }
     }

@@ -8,9 +8,11 @@
 //! backward pass reads it. So one critic can be evaluated on (s, a) and on (s, pi(s)) in the
 //! same update with two caches, and a target network shares nothing with its source.
 //!
-//! The network also keeps its weights packed for the matrix kernels (see `kernel.rs`). Every
-//! way of changing the parameters repacks them: [`ParamsMut`] does when it is dropped, so an
-//! optimiser step costs one packing pass instead of one per product.
+//! The weights are stored in the matrix kernels' panel form (see [`Dense`]), which forward
+//! passes and weight gradients use in place. The network also keeps `W^T` in panels for input
+//! gradients (see `kernel.rs`); every way of changing the parameters rebuilds them:
+//! [`ParamsMut`] does when it is dropped, so an optimiser step costs one packing pass instead
+//! of one per product.
 
 use std::ops::{Deref, DerefMut};
 
@@ -20,6 +22,7 @@ use super::activation::Activation;
 use super::dense::{Below, Dense, DensePack};
 use super::error::NnError;
 use super::init::Init;
+use super::kernel::Aligned;
 
 /// A stack of dense layers, `sizes = [in, h1, ..., out]` (SB3's `net_arch` plus the ends).
 #[derive(Clone, Debug, PartialEq)]
@@ -27,7 +30,8 @@ pub struct Mlp {
     layers: Vec<Dense>,
     /// Start of each layer's `[W | b]` in `params` and `grads`.
     offsets: Vec<usize>,
-    params: Vec<f32>,
+    /// Aligned to a cache line, because the kernels read the weights' panels from here.
+    params: Aligned,
     grads: Vec<f32>,
     /// Each layer's weights for the kernels, always in step with `params`.
     packs: Vec<DensePack>,
@@ -37,7 +41,7 @@ pub struct Mlp {
 
 /// Mutable access to an [`Mlp`]'s parameters; repacks the weights for the kernels when dropped.
 pub struct ParamsMut<'a> {
-    params: &'a mut Vec<f32>,
+    params: &'a mut Aligned,
     layers: &'a [Dense],
     offsets: &'a [usize],
     packs: &'a mut [DensePack],
@@ -111,7 +115,7 @@ impl Mlp {
         let mut mlp = Self {
             layers,
             offsets,
-            params: vec![0.0; total],
+            params: Aligned::zeros(total),
             grads: vec![0.0; total],
             packs,
             threads: 1,
@@ -200,7 +204,8 @@ impl Mlp {
         start..start + self.layers[l].num_params()
     }
 
-    /// All parameters, layer by layer, each `[W ([in, out]) | b]`.
+    /// All parameters, layer by layer, each `[W | b]` with `W` in panel form (see [`Dense`];
+    /// [`Dense::weight_index`] finds `W[i, o]`).
     pub fn params(&self) -> &[f32] {
         &self.params
     }
@@ -243,8 +248,8 @@ impl Mlp {
     }
 
     /// This network for forward passes only (a target network): it keeps no input-gradient
-    /// panels, so each change of its weights costs one packing pass less. Backward passes still
-    /// work, through the portable (slower) path.
+    /// panels, so a change of its weights (a Polyak update) repacks nothing but the transpose
+    /// of a narrow output layer. Backward passes still work, through the portable (slower) path.
     pub fn forward_only(mut self) -> Self {
         for (layer, pack) in self.layers.iter().zip(&mut self.packs) {
             *pack = layer.new_pack(false);

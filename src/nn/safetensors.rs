@@ -44,8 +44,8 @@ fn tensors_of(mlp: &Mlp, prefix: &str, out: &mut Vec<OwnedTensor>) {
     for (l, layer) in mlp.layers().iter().enumerate() {
         let (n_in, n_out) = (layer.in_features, layer.out_features);
         let (w, b) = mlp.params()[mlp.layer_range(l)].split_at(layer.weight_len());
-        // [in, out] in memory -> PyTorch's [out, in].
-        let w_torch = (0..n_out).flat_map(|o| (0..n_in).map(move |i| w[i * n_out + o]));
+        // Panels in memory -> PyTorch's [out, in].
+        let w_torch = (0..n_out).flat_map(|o| (0..n_in).map(move |i| w[layer.weight_index(i, o)]));
         out.push(OwnedTensor {
             name: weight_name(prefix, l),
             shape: vec![n_out, n_in],
@@ -107,7 +107,7 @@ fn read_params(file: &SafeTensors<'_>, prefix: &str, mlp: &Mlp) -> Result<Vec<f3
         let w_torch = read_f32(file, &weight_name(prefix, l), &[n_out, n_in])?;
         for o in 0..n_out {
             for i in 0..n_in {
-                w[i * n_out + o] = w_torch[o * n_in + i];
+                w[layer.weight_index(i, o)] = w_torch[o * n_in + i];
             }
         }
         b.copy_from_slice(&read_f32(file, &bias_name(prefix, l), &[n_out])?);
