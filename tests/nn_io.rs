@@ -277,6 +277,30 @@ fn target_updates() {
 }
 
 /// A PyTorch `Sequential` loaded from the file computes what the `Mlp` computes: evaluate
+/// The stored form of `W` is a permutation of row-major `[in, out]` that the conversions undo,
+/// and is row-major itself up to 32 outputs.
+#[test]
+fn weight_layout_is_a_permutation_of_row_major() {
+    for (n_in, n_out) in [(3, 1), (5, 32), (4, 33), (7, 70), (2, 256)] {
+        let layer = nn::Dense::new(n_in, n_out, Activation::Relu);
+        let mut seen = vec![false; n_in * n_out];
+        for i in 0..n_in {
+            for o in 0..n_out {
+                let at = layer.weight_index(i, o);
+                assert!(!seen[at], "{n_in}x{n_out}: ({i}, {o}) shares {at}");
+                seen[at] = true;
+                if n_out <= 32 {
+                    assert_eq!(at, i * n_out + o);
+                }
+            }
+        }
+        let rows: Vec<f32> = (0..n_in * n_out).map(|k| k as f32).collect();
+        let mut stored = vec![0.0; n_in * n_out];
+        layer.weights_from_rows(&rows, &mut stored);
+        assert_eq!(layer.weights_to_rows(&stored), rows);
+    }
+}
+
 /// `y = act(x @ weight.T + bias)` layer by layer from the file's tensors alone.
 #[test]
 fn file_tensors_compute_the_same_function_the_torch_way() {

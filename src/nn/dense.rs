@@ -9,9 +9,10 @@
 //! not a multiple of 32), each stored as `in` rows of its width, panel after panel; for
 //! `out <= 32` that is plain row-major. It is the form the matrix kernels read their vector
 //! operand in, so a forward pass reads the weights where they are stored, and a weight-gradient
-//! product writes `dW` straight into it. Keeping `W` row-major instead cost one repacking
-//! sweep of every layer after each optimiser step and Polyak update: 0.22-0.27 ms of a 4 ms
-//! 256x256 SAC update (measured by skipping it). [`Dense::weight_index`] says where `W[i, o]`
+//! product writes `dW` straight into it. Keeping `W` row-major instead cost a repacking sweep
+//! of every layer after each optimiser step and Polyak update; without it, the zoo's SAC run on
+//! Pendulum-v1 (`dojo train`, 20k steps) took 81.3 s instead of 83.6 s (three runs each,
+//! alternated). [`Dense::weight_index`] says where `W[i, o]`
 //! lies; [`Dense::weights_from_rows`] and [`Dense::weights_to_rows`] convert at the edges
 //! (initialisation, safetensors). The form does not depend on the CPU, so checkpoints move
 //! between machines with and without the kernels.

@@ -6,10 +6,11 @@
 //!   gradient vector, so optimiser steps, target updates and clipping are flat loops.
 //! - Activations live in an [`MlpCache`], outside the network, so one network can be run
 //!   several times per update and target networks share nothing.
-//! - Matrix products run on AVX-512 kernels of our own (`kernel.rs`): the weights are packed
-//!   once per change rather than once per product, and bias, ReLU and activation derivatives
-//!   are applied as results are stored. Without AVX-512 they go through the `gemm` crate on
-//!   strided row-major views. Weights are stored `[in, out]` (see [`Dense`] for why).
+//! - Matrix products run on AVX-512 kernels of our own (`kernel.rs`). Weights are stored in
+//!   the kernels' panel form (see [`Dense`]), read there by forward passes and written there by
+//!   weight gradients; only `W^T` for input gradients is repacked, once per change rather than
+//!   once per product. Bias, ReLU and activation derivatives are applied as results are
+//!   stored. Without AVX-512 the products go through the `gemm` crate, one call per panel.
 //! - After buffers are built, forward, backward and Adam allocate nothing (without AVX-512,
 //!   except the per-call packing scratch of `gemm`'s general kernel; see `tests/nn_alloc.rs`).
 //! - Every gradient is checked against finite differences in `tests/nn_gradcheck.rs`.
