@@ -114,10 +114,22 @@ impl Dense {
 
     /// `W` row-major (`[in, out]`) from `w`, the weights' part of this layer's parameter slice.
     pub fn weights_to_rows(&self, w: &[f32]) -> Vec<f32> {
+        let mut rows = vec![0.0; self.weight_len()];
+        self.weights_into_rows(w, &mut rows);
+        rows
+    }
+
+    /// [`Dense::weights_to_rows`] into `rows` (at least `in * out` long).
+    fn weights_into_rows(&self, w: &[f32], rows: &mut [f32]) {
         let n_out = self.out_features;
-        (0..self.weight_len())
-            .map(|k| w[self.weight_index(k / n_out, k % n_out)])
-            .collect()
+        for (i, row) in rows[..self.weight_len()]
+            .chunks_exact_mut(n_out)
+            .enumerate()
+        {
+            for (o, v) in row.iter_mut().enumerate() {
+                *v = w[self.weight_index(i, o)];
+            }
+        }
     }
 
     /// The panels of `W`: each one's first column and width.
@@ -171,11 +183,7 @@ impl Dense {
             return;
         }
         if narrow(n_in) {
-            for (i, row) in pack.input_grad.chunks_exact_mut(n_out).enumerate() {
-                for (o, v) in row.iter_mut().enumerate() {
-                    *v = w[self.weight_index(i, o)];
-                }
-            }
+            self.weights_into_rows(w, &mut pack.input_grad);
         } else {
             // B[o, i] = W[i, o], gathered from the stored panels.
             kernel::pack_transposed(&mut pack.input_grad, w, Layout::Panels, n_out, n_in);

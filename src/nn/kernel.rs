@@ -302,11 +302,11 @@ unsafe fn pack_transposed_avx512(dst: &mut [f32], src: &[f32], layout: Layout, k
         let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
         let lanes = |stride: usize| _mm512_mullo_epi32(iota, _mm512_set1_epi32(stride as i32));
         // `src[c, p]` is `src[at(p) + c * stride(p)]`: one gather stride per source column.
+        let last_panel = (k - 1) / NR;
         let (full, last) = match layout {
             Layout::Rows { ld } => (lanes(ld), lanes(ld)),
-            Layout::Panels => (lanes(NR), lanes(panel_width(k, (k - 1) / NR))),
+            Layout::Panels => (lanes(NR), lanes(panel_width(k, last_panel))),
         };
-        let last_panel = k.saturating_sub(1) / NR;
         for j in 0..n.div_ceil(NR) {
             let (w, c0) = (panel_width(n, j), j * NR);
             for v in 0..w.div_ceil(16) {
