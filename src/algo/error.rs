@@ -61,6 +61,10 @@ pub enum LearnError {
         /// Environment step.
         step: u64,
     },
+    /// The unit in progress was abandoned at an [`crate::algo::Interrupt`] request; the
+    /// learner is partway through it and must be dropped (an evaluation leaves it untouched).
+    #[error("interrupted: the unit in progress was abandoned")]
+    Interrupted,
     /// A checkpoint that cannot be read.
     #[error("bad checkpoint: {0}")]
     Checkpoint(String),

@@ -17,6 +17,7 @@ pub mod checkpoint;
 pub mod ddpg;
 mod error;
 pub mod hyper;
+mod interrupt;
 mod metrics;
 pub mod noise;
 pub mod normalize;
@@ -33,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 pub use error::LearnError;
 pub use hyper::{HyperParams, Schedule};
+pub use interrupt::Interrupt;
 pub use metrics::{EpisodeMetrics, EvalMetrics, MetricsSink, VecSink};
 
 use dojo_envs::Params;
@@ -120,11 +122,33 @@ pub trait Learner: Send {
     /// One unit of training: for the off-policy learners one environment step and the updates
     /// due after it, for PPO one rollout and its epochs. Finished episodes are reported to
     /// `sink`. A non-finite loss is [`LearnError::Diverged`].
-    fn step(&mut self, sink: &mut dyn MetricsSink) -> Result<(), LearnError>;
+    fn step(&mut self, sink: &mut dyn MetricsSink) -> Result<(), LearnError> {
+        self.step_interruptible(sink, &Interrupt::new())
+    }
+
+    /// [`Learner::step`], abandoned with [`LearnError::Interrupted`] between two of its
+    /// indivisible pieces (an environment step, a gradient or minibatch step) once `interrupt`
+    /// is due. An interrupted learner is partway through the unit and must not be saved.
+    fn step_interruptible(
+        &mut self,
+        sink: &mut dyn MetricsSink,
+        interrupt: &Interrupt,
+    ) -> Result<(), LearnError>;
 
     /// Runs `episodes` deterministic episodes on a separate environment instance seeded from
     /// `seed`, leaving training state untouched.
-    fn evaluate(&self, episodes: u32, seed: u64) -> Result<EvalMetrics, LearnError>;
+    fn evaluate(&self, episodes: u32, seed: u64) -> Result<EvalMetrics, LearnError> {
+        self.evaluate_interruptible(episodes, seed, &Interrupt::new())
+    }
+
+    /// [`Learner::evaluate`], abandoned with [`LearnError::Interrupted`] between two
+    /// environment steps once `interrupt` is due (the training state is untouched either way).
+    fn evaluate_interruptible(
+        &self,
+        episodes: u32,
+        seed: u64,
+        interrupt: &Interrupt,
+    ) -> Result<EvalMetrics, LearnError>;
 
     /// The policy's action for one observation, in the environment's action units.
     fn act(&self, observation: &[f32], deterministic: bool) -> Result<Vec<f32>, LearnError>;
@@ -189,6 +213,9 @@ pub struct Resolved {
     pub buffer_bytes: u64,
     /// Bytes the networks, their optimiser states and the learner's work buffers allocate.
     pub model_bytes: u64,
+    /// Multiply-add FLOPs of the largest piece of work between two [`Interrupt`] checks (a
+    /// gradient step, a PPO minibatch step), which bounds how long a stop can take.
+    pub update_flops: f64,
 }
 
 /// Checks a spec (environment, parameters, hyperparameters) without allocating the learner.
@@ -203,36 +230,61 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         };
         (crate::buffer::ReplayBuffer::bytes_for(n, d, a) + her) as u64
     };
-    let (config, buffer_bytes, model_bytes) = match spec.algo {
+    let (config, buffer_bytes, model_bytes, update_flops) = match spec.algo {
         Algo::Ddpg => {
             let c: ddpg::DdpgConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            check_depth(spec.algo, &c.0.net_arch)?;
             let buffer = replay(c.0.buffer_size, c.0.n_sampled_goal);
             let model = td3::Td3::model_bytes(&c.0, d, a);
-            (serde_json::to_value(c), buffer, model)
+            let flops = td3::Td3::update_flops(&c.0, d, a);
+            (serde_json::to_value(c), buffer, model, flops)
         }
         Algo::Td3 => {
             let c: td3::Td3Config = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            check_depth(spec.algo, &c.net_arch)?;
             let buffer = replay(c.buffer_size, c.n_sampled_goal);
             let model = td3::Td3::model_bytes(&c, d, a);
-            (serde_json::to_value(c), buffer, model)
+            let flops = td3::Td3::update_flops(&c, d, a);
+            (serde_json::to_value(c), buffer, model, flops)
         }
         Algo::Sac => {
             let c: sac::SacConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            check_depth(spec.algo, &c.net_arch)?;
             let buffer = replay(c.buffer_size, c.n_sampled_goal);
             let model = sac::Sac::model_bytes(&c, d, a);
-            (serde_json::to_value(c), buffer, model)
+            let flops = sac::Sac::update_flops(&c, d, a);
+            (serde_json::to_value(c), buffer, model, flops)
         }
         Algo::Ppo => {
             // On-policy: the memory is one rollout, not a replay buffer.
             let c: ppo::PpoConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            check_depth(spec.algo, &c.net_arch)?;
             let buffer = crate::buffer::RolloutBuffer::bytes_for(c.n_steps, c.n_envs, d, a);
             let model = ppo::Ppo::model_bytes(&c, d, a);
-            (serde_json::to_value(c), buffer as u64, model)
+            let flops = ppo::Ppo::update_flops(&c, d, a);
+            (serde_json::to_value(c), buffer as u64, model, flops)
         }
     };
     Ok(Resolved {
         config: config.unwrap_or_default(),
         buffer_bytes,
         model_bytes,
+        update_flops,
+    })
+}
+
+/// Refuses a `net_arch` deeper than [`policy::MAX_HIDDEN_LAYERS`].
+fn check_depth(algo: Algo, net_arch: &[usize]) -> Result<(), LearnError> {
+    if net_arch.len() <= policy::MAX_HIDDEN_LAYERS {
+        return Ok(());
+    }
+    Err(LearnError::InvalidHyperparameter {
+        algo: algo.name(),
+        name: "net_arch".to_owned(),
+        value: format!("a list of {} widths", net_arch.len()),
+        allowed: format!(
+            "at most {} hidden layers, each of 1 to 4096 units",
+            policy::MAX_HIDDEN_LAYERS
+        ),
     })
 }

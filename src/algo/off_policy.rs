@@ -20,7 +20,7 @@ use super::metrics::{EpisodeMetrics, EvalMetrics};
 use super::noise::LearnRng;
 use super::normalize::ObsNormalizer;
 use super::policy::{Policy, PolicyHead, unscale_action};
-use super::{LearnError, LearnerSpec};
+use super::{Interrupt, LearnError, LearnerSpec};
 use crate::nn::Mlp;
 
 /// The training-loop settings every off-policy algorithm has (SB3 names).
@@ -417,13 +417,15 @@ impl Collector {
     }
 }
 
-/// Runs deterministic evaluation episodes of `policy` on a fresh environment.
+/// Runs deterministic evaluation episodes of `policy` on a fresh environment, abandoned between
+/// two steps once `interrupt` is due.
 pub fn evaluate(
     spec: &LearnerSpec,
     total_steps: u64,
     episodes: u32,
     seed: u64,
     normalizer: Option<&ObsNormalizer>,
+    interrupt: &Interrupt,
     mut policy: impl FnMut(&[f32], &mut [f32]),
 ) -> Result<EvalMetrics, LearnError> {
     let mut env = make(&spec.env_id, &spec.env_params)?;
@@ -439,6 +441,7 @@ pub fn evaluate(
             .to_vec();
         let mut ret = 0.0;
         loop {
+            interrupt.check()?;
             match normalizer {
                 Some(norm) => norm.normalize(&obs, &mut seen),
                 None => seen.copy_from_slice(&obs),

@@ -22,6 +22,21 @@ pub fn sizes(input: usize, net_arch: &[usize], output: usize) -> Vec<usize> {
     s
 }
 
+/// Hidden layers a network may have. The zoo's presets use two or three; sixteen leaves room
+/// for deep experiments while keeping a spec from asking for a network that takes minutes to
+/// build or to run one step.
+pub const MAX_HIDDEN_LAYERS: usize = 16;
+
+/// Multiply-add FLOPs (two per multiply-add) of a forward pass of `rows` rows through a network
+/// of layer sizes `sizes`. Its backward pass costs about twice this (weight and input
+/// gradients), so a gradient step costs about three forward passes.
+pub fn forward_flops(sizes: &[usize], rows: usize) -> f64 {
+    sizes
+        .windows(2)
+        .map(|w| 2.0 * rows as f64 * w[0] as f64 * w[1] as f64)
+        .sum()
+}
+
 /// Bytes a network of layer sizes `sizes` takes with its Adam state, for sizing a learner
 /// before building it.
 pub fn trained_bytes(sizes: &[usize]) -> u64 {

@@ -43,8 +43,8 @@ use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_sched
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::{LearnRng, standard_normal};
 use super::off_policy::{self, finite};
-use super::policy::{Policy, PolicyHead, sizes, trained_bytes, unscale_action};
-use super::{LearnError, Learner, LearnerSpec};
+use super::policy::{Policy, PolicyHead, forward_flops, sizes, trained_bytes, unscale_action};
+use super::{Interrupt, LearnError, Learner, LearnerSpec};
 
 // --- configuration ---------------------------------------------------------------------------
 
@@ -426,6 +426,16 @@ impl Ppo {
             + 4 * (b * (2 * d + 4 * a + 8) + n * (3 * a + 3)) as u64
     }
 
+    /// Multiply-add FLOPs of the largest indivisible piece of a unit: a minibatch step
+    /// (forward and backward of the policy and value networks), or a rollout step on all
+    /// `n_envs` copies if that is larger.
+    pub fn update_flops(config: &PpoConfig, d: usize, a: usize) -> f64 {
+        let arch = &config.net_arch;
+        let b = config.batch_size.min(config.n_steps * config.n_envs);
+        let per_row = forward_flops(&sizes(d, arch, a), 1) + forward_flops(&sizes(d, arch, 1), 1);
+        per_row * (3 * b).max(2 * config.n_envs) as f64
+    }
+
     fn with_config(spec: LearnerSpec, config: PpoConfig) -> Result<Self, LearnError> {
         let mut rng = LearnRng::seed_from_u64(spec.seed);
         let n = config.n_envs;
@@ -529,7 +539,7 @@ impl Ppo {
 
     /// `n_steps` vectorised steps into the rollout buffer, then GAE. Finished episodes go to
     /// `self.pending`.
-    fn collect_rollout(&mut self) -> Result<(), LearnError> {
+    fn collect_rollout(&mut self, interrupt: &Interrupt) -> Result<(), LearnError> {
         let (n, a) = (self.config.n_envs, self.act_dim());
         let Self {
             env,
@@ -548,6 +558,7 @@ impl Ppo {
         let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
         buffer.reset();
         while !buffer.is_full() {
+            interrupt.check()?;
             // Algorithm: a ~ N(mu(s), std^2), log pi(a|s) summed over dimensions, V(s).
             let mean = policy.forward(&mut s.act_policy_cache, obs, n);
             for e in 0..n {
@@ -637,7 +648,7 @@ impl Ppo {
     // --- the update ---------------------------------------------------------------------------
 
     /// `n_epochs` passes of minibatch gradient steps over the rollout just collected.
-    fn update(&mut self) -> Result<UpdateStats, LearnError> {
+    fn update(&mut self, interrupt: &Interrupt) -> Result<UpdateStats, LearnError> {
         let c = &self.config;
         // SB3 evaluates schedules after the rollout, at the progress it reached.
         let progress = self.progress.total_steps as f64 / self.spec.total_steps.max(1) as f64;
@@ -676,6 +687,7 @@ impl Ppo {
             self.buffer.shuffle(&mut self.rng);
             (epoch_kl, epoch_seen) = (0.0, 0);
             for k in 0..n_minibatches {
+                interrupt.check()?;
                 let b = self.buffer.minibatch(k, bs, &mut s.batch);
                 if c.normalize_advantage && b > 1 {
                     normalize(&mut s.batch.advantages[..b]);
@@ -1038,12 +1050,16 @@ impl Learner for Ppo {
 
     /// One rollout of `n_steps * n_envs` transitions and its `n_epochs` of updates; episodes that
     /// ended in the rollout are reported afterwards, carrying that update's statistics.
-    fn step(&mut self, sink: &mut dyn MetricsSink) -> Result<(), LearnError> {
+    fn step_interruptible(
+        &mut self,
+        sink: &mut dyn MetricsSink,
+        interrupt: &Interrupt,
+    ) -> Result<(), LearnError> {
         let started = Instant::now();
         let steps_before = self.progress.total_steps;
         self.pending.clear();
-        self.collect_rollout()?;
-        let stats = self.update()?.to_map();
+        self.collect_rollout(interrupt)?;
+        let stats = self.update(interrupt)?.to_map();
         let seconds = started.elapsed().as_secs_f64().max(1e-9);
         let sps = (self.progress.total_steps - steps_before) as f64 / seconds;
         for mut metrics in self.pending.drain(..) {
@@ -1054,7 +1070,12 @@ impl Learner for Ppo {
         Ok(())
     }
 
-    fn evaluate(&self, episodes: u32, seed: u64) -> Result<EvalMetrics, LearnError> {
+    fn evaluate_interruptible(
+        &self,
+        episodes: u32,
+        seed: u64,
+        interrupt: &Interrupt,
+    ) -> Result<EvalMetrics, LearnError> {
         let mut cache = MlpCache::new(&self.policy, 1);
         off_policy::evaluate(
             &self.spec,
@@ -1062,6 +1083,7 @@ impl Learner for Ppo {
             episodes,
             seed,
             None,
+            interrupt,
             |obs, out| {
                 let mean = self.policy.forward(&mut cache, obs, 1);
                 for (o, m) in out.iter_mut().zip(mean) {

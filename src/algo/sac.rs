@@ -23,11 +23,11 @@ use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::{self, Collector, LoopSettings, finite};
 use super::policy::{
-    Policy, PolicyHead, SquashedSample, concat_rows, gaussian_actor, q_network, sizes,
-    trained_bytes,
+    Policy, PolicyHead, SquashedSample, concat_rows, forward_flops, gaussian_actor, q_network,
+    sizes, trained_bytes,
 };
 use super::td3::critic_mse_backward;
-use super::{LearnError, Learner, LearnerSpec};
+use super::{Interrupt, LearnError, Learner, LearnerSpec};
 
 /// The entropy coefficient: tuned (`"auto"`, or `"auto_<initial>"`) or fixed (a number).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -271,6 +271,24 @@ impl Sac {
         }
         // Samples, critic inputs and per-row gradients: a few dozen floats per row.
         bytes + 4 * (b * (8 * (d + a) + 32)) as u64
+    }
+
+    /// Multiply-add FLOPs of one gradient step: the actor forward on s and s', the target
+    /// critics on (s', a'), both critics forward and backward (weights, and inputs past the
+    /// first layer), both critics forward on (s, pi(s)) and each row's input gradient through
+    /// the critic that is its minimum, the actor backward; with `use_value_network` the value
+    /// network's forward, backward and target pass.
+    pub fn update_flops(config: &SacConfig, d: usize, a: usize) -> f64 {
+        let (arch, b) = (&config.net_arch, config.batch_size);
+        let (actor, critic) = (sizes(d, arch, 2 * a), sizes(d + a, arch, 1));
+        let (fa, fa1) = (forward_flops(&actor, b), forward_flops(&actor[..2], b));
+        let (fq, fq1) = (forward_flops(&critic, b), forward_flops(&critic[..2], b));
+        let value = if config.use_value_network {
+            4.0 * forward_flops(&sizes(d, arch, 1), b)
+        } else {
+            0.0
+        };
+        4.0 * fa - fa1 + 11.0 * fq - 2.0 * fq1 + value
     }
 
     fn with_config(spec: LearnerSpec, config: SacConfig) -> Result<Self, LearnError> {
@@ -813,7 +831,11 @@ impl Learner for Sac {
         self.collector.episodes()
     }
 
-    fn step(&mut self, sink: &mut dyn MetricsSink) -> Result<(), LearnError> {
+    fn step_interruptible(
+        &mut self,
+        sink: &mut dyn MetricsSink,
+        interrupt: &Interrupt,
+    ) -> Result<(), LearnError> {
         let mut action = std::mem::take(&mut self.scratch.action);
         let a = action.len();
         if self.collector.warming_up() {
@@ -832,6 +854,7 @@ impl Learner for Sac {
         let finished = finished?;
         if self.collector.should_train() {
             for g in 0..self.collector.gradient_steps() {
+                interrupt.check()?;
                 self.train_step(u64::from(g))?;
             }
         }
@@ -842,7 +865,12 @@ impl Learner for Sac {
         Ok(())
     }
 
-    fn evaluate(&self, episodes: u32, seed: u64) -> Result<EvalMetrics, LearnError> {
+    fn evaluate_interruptible(
+        &self,
+        episodes: u32,
+        seed: u64,
+        interrupt: &Interrupt,
+    ) -> Result<EvalMetrics, LearnError> {
         let mut cache = MlpCache::new(&self.actor, 1);
         let a = self.collector.act_dim();
         off_policy::evaluate(
@@ -851,6 +879,7 @@ impl Learner for Sac {
             episodes,
             seed,
             self.collector.normalizer(),
+            interrupt,
             |obs, out| {
                 let head = self.actor.forward(&mut cache, obs, 1);
                 for j in 0..a {

@@ -21,9 +21,10 @@ use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::{ActionNoise, LearnRng, NoiseType, standard_normal};
 use super::off_policy::{self, Collector, LoopSettings, finite};
 use super::policy::{
-    Policy, PolicyHead, concat_rows, deterministic_actor, q_network, sizes, trained_bytes,
+    Policy, PolicyHead, concat_rows, deterministic_actor, forward_flops, q_network, sizes,
+    trained_bytes,
 };
-use super::{LearnError, Learner, LearnerSpec};
+use super::{Interrupt, LearnError, Learner, LearnerSpec};
 
 /// TD3 hyperparameters, named and defaulted as Stable-Baselines3's `TD3`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -217,6 +218,18 @@ impl Td3 {
             + 2 * MlpCache::bytes_for(&actor, b)
             + 2 * n * MlpCache::bytes_for(&critic, b)
             + 4 * (b * (4 * (d + a) + 8)) as u64
+    }
+
+    /// Multiply-add FLOPs of one gradient step that includes the delayed actor update: the
+    /// target actor and target critics on s', every critic forward and backward, the actor
+    /// forward, the first critic's forward and input gradient on (s, pi(s)), the actor backward.
+    pub fn update_flops(config: &Td3Config, d: usize, a: usize) -> f64 {
+        let (arch, b, n) = (&config.net_arch, config.batch_size, config.n_critics as f64);
+        let (fa, fq) = (
+            forward_flops(&sizes(d, arch, a), b),
+            forward_flops(&sizes(d + a, arch, 1), b),
+        );
+        4.0 * fa + n * 4.0 * fq + 2.0 * fq
     }
 
     /// A fresh learner with an already resolved config (DDPG passes its own).
@@ -492,7 +505,11 @@ impl Learner for Td3 {
         self.collector.episodes()
     }
 
-    fn step(&mut self, sink: &mut dyn MetricsSink) -> Result<(), LearnError> {
+    fn step_interruptible(
+        &mut self,
+        sink: &mut dyn MetricsSink,
+        interrupt: &Interrupt,
+    ) -> Result<(), LearnError> {
         let mut action = std::mem::take(&mut self.scratch.action);
         if self.collector.warming_up() {
             self.collector.random_action(&mut action);
@@ -511,6 +528,7 @@ impl Learner for Td3 {
         let finished = finished?;
         if self.collector.should_train() {
             for _ in 0..self.collector.gradient_steps() {
+                interrupt.check()?;
                 self.train_step()?;
             }
         }
@@ -522,7 +540,12 @@ impl Learner for Td3 {
         Ok(())
     }
 
-    fn evaluate(&self, episodes: u32, seed: u64) -> Result<EvalMetrics, LearnError> {
+    fn evaluate_interruptible(
+        &self,
+        episodes: u32,
+        seed: u64,
+        interrupt: &Interrupt,
+    ) -> Result<EvalMetrics, LearnError> {
         let mut cache = MlpCache::new(&self.actor, 1);
         off_policy::evaluate(
             &self.spec,
@@ -530,6 +553,7 @@ impl Learner for Td3 {
             episodes,
             seed,
             self.collector.normalizer(),
+            interrupt,
             |obs, out| {
                 out.copy_from_slice(self.actor.forward(&mut cache, obs, 1));
             },

@@ -83,22 +83,6 @@ pub fn ppo_pendulum() -> anyhow::Result<PpoRunBench> {
     })
 }
 
-/// Multiply-add FLOPs of one SAC update with the given sizes: the actor forward on s and s',
-/// the target critics on (s', a'), both critics forward and backward (weights, and inputs past
-/// the first layer), both critics forward on (s, pi(s)) and each row's input gradient through
-/// the critic that is its minimum, and the actor backward.
-pub fn sac_update_flops(obs: usize, act: usize, net_arch: &[usize], batch: usize) -> f64 {
-    let forward = |sizes: &[usize]| -> (f64, f64) {
-        let layer = |w: &[usize]| 2.0 * (batch * w[0] * w[1]) as f64;
-        (sizes.windows(2).map(layer).sum(), layer(&sizes[..2]))
-    };
-    let actor = crate::algo::policy::sizes(obs, net_arch, 2 * act);
-    let critic = crate::algo::policy::sizes(obs + act, net_arch, 1);
-    let (fa, fa1) = forward(&actor);
-    let (fq, fq1) = forward(&critic);
-    4.0 * fa - fa1 + 11.0 * fq - 2.0 * fq1
-}
-
 fn sac_update(
     net_arch: &[usize],
     batch_size: usize,
@@ -141,7 +125,7 @@ fn sac_update(
     }
     times.sort_by(f64::total_cmp);
     let ms = times[times.len() / 2];
-    let flops = sac_update_flops(3, 1, net_arch, batch_size);
+    let flops = Sac::update_flops(sac.config(), 3, 1);
     let gflops = flops / (ms * 1e-3) / 1e9;
     Ok(SacUpdateBench {
         net_arch: net_arch.to_vec(),
