@@ -402,11 +402,14 @@ async fn every_input_error_has_its_status_code() {
     let start_with = |f: &dyn Fn(&mut pb::JobSpec)| {
         let mut spec = sac_pendulum(1);
         f(&mut spec);
-        pb::StartJobRequest { spec: Some(spec) }
+        pb::StartJobRequest {
+            spec: Some(spec),
+            ..Default::default()
+        }
     };
     let invalid = Code::InvalidArgument;
     assert_status(
-        c.start_job(pb::StartJobRequest { spec: None }).await,
+        c.start_job(pb::StartJobRequest::default()).await,
         invalid,
         "spec",
     );
@@ -520,11 +523,20 @@ async fn every_input_error_has_its_status_code() {
             .insert("net_arch".into(), list(&[4096.0, 4096.0, 4096.0]));
         s.hyperparams.insert("batch_size".into(), num(65536.0));
     });
-    assert_status(
-        c.start_job(wide).await,
-        Code::ResourceExhausted,
-        "memory limit",
-    );
+    assert_status(c.start_job(wide).await, Code::ResourceExhausted, "GFLOP");
+    // Deep enough to take minutes per step at any width: refused by its depth.
+    let deep = start_with(&|s| {
+        s.hyperparams
+            .insert("net_arch".into(), list(&[64.0; 10_000]));
+    });
+    assert_status(c.start_job(deep).await, invalid, "at most 16 hidden layers");
+    for id in ["job-+1", "job-01", "job-0", "job--1", "job-1 ", "job-٣"] {
+        assert_status(
+            c.get_job(pb::GetJobRequest { job_id: id.into() }).await,
+            invalid,
+            "job_id",
+        );
+    }
 
     let get = |id: &str| pb::GetJobRequest { job_id: id.into() };
     assert_status(c.get_job(get("job-999")).await, Code::NotFound, "job-999");

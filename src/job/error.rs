@@ -19,6 +19,9 @@ pub enum JobError {
     /// The job's state does not allow the request.
     #[error("{0}")]
     FailedPrecondition(String),
+    /// A client `request_id` was already used for a different request.
+    #[error("{0}")]
+    AlreadyExists(String),
     /// The request would exceed a limit of the server (memory, queue length).
     #[error("{0}")]
     ResourceExhausted(String),
@@ -43,6 +46,10 @@ pub enum JobError {
         /// The last sequence number sent on the stream.
         last_sequence: u64,
     },
+    /// The store refused to record a job's events (a full disk); the job ended FAILED in
+    /// memory and is recorded so once the store takes writes again.
+    #[error("{0}")]
+    Unrecorded(String),
     /// A bug: a learner panicked, a worker task died.
     #[error("internal error: {0}")]
     Internal(String),

@@ -9,6 +9,7 @@
 
 mod error;
 mod event;
+mod handle;
 pub mod policy_file;
 mod runner;
 mod spec;
@@ -17,17 +18,18 @@ mod stream;
 
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 use std::thread::JoinHandle;
+use std::time::Duration;
 
 use rand::SeedableRng;
-use tokio::sync::{broadcast, watch};
+use tokio::sync::watch;
 
 use crate::algo::noise::LearnRng;
 
 pub use error::JobError;
 pub use event::{Event, EventKind, JobState, now_ms};
+use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
 pub use spec::{
     DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
@@ -36,10 +38,13 @@ pub use spec::{
 pub use store::Store;
 pub use stream::EventStream;
 
-/// Events a live receiver may fall behind by before it reads from the store instead.
-const HUB_CAPACITY: usize = 1024;
 /// Jobs that may wait PENDING at once.
 pub const MAX_PENDING: usize = 10_000;
+
+/// How long a unit (or evaluation) in progress may run on after a stop request before it is
+/// abandoned. Units of ordinary configurations end well within it, so their stop checkpoints
+/// exactly where the unit ended.
+pub const STOP_GRACE: Duration = Duration::from_secs(1);
 
 /// Server-wide limits.
 #[derive(Debug, Clone)]
@@ -59,95 +64,13 @@ pub enum Which {
     Best,
 }
 
-const STOP_NONE: u8 = 0;
-const STOP_USER: u8 = 1;
-const STOP_SHUTDOWN: u8 = 2;
-
-/// A job's shared runtime state.
-pub(crate) struct JobHandle {
-    id: u64,
-    record: Mutex<JobRecord>,
-    /// Last sequence number written; held while writing so the hub sees events in order.
-    seq: Mutex<u64>,
-    hub: broadcast::Sender<Arc<Event>>,
-    stop: AtomicU8,
-    live_steps: AtomicU64,
-    current: RwLock<Option<Arc<Snapshot>>>,
-    best: RwLock<Option<Arc<Snapshot>>>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-impl JobHandle {
-    fn new(record: JobRecord, last_seq: u64) -> Self {
-        Self::with_hub(record, last_seq, HUB_CAPACITY)
-    }
-
-    fn with_hub(record: JobRecord, last_seq: u64, hub_capacity: usize) -> Self {
-        Self {
-            id: record.id,
-            live_steps: AtomicU64::new(record.steps_done),
-            record: Mutex::new(record),
-            seq: Mutex::new(last_seq),
-            hub: broadcast::channel(hub_capacity).0,
-            stop: AtomicU8::new(STOP_NONE),
-            current: RwLock::new(None),
-            best: RwLock::new(None),
-        }
-    }
-
-    fn record(&self) -> JobRecord {
-        let mut r = lock(&self.record).clone();
-        r.steps_done = r.steps_done.max(self.live_steps.load(Ordering::Relaxed));
-        r
-    }
-
-    /// Writes an event (store first, then hub) and applies `update` to the record with it.
-    fn emit(
-        &self,
-        store: &Store,
-        kind: EventKind,
-        update: impl FnOnce(&mut JobRecord),
-    ) -> Result<(), JobError> {
-        let mut seq = lock(&self.seq);
-        let mut record = lock(&self.record).clone();
-        update(&mut record);
-        let event = Event {
-            seq: *seq + 1,
-            time_ms: now_ms(),
-            kind,
-        };
-        store.append(&record, &event)?;
-        *seq += 1;
-        *lock(&self.record) = record;
-        // No receivers is not an error: nobody is watching.
-        let _ = self.hub.send(Arc::new(event));
-        Ok(())
-    }
-
-    fn set_policy(&self, which: Which, snapshot: Arc<Snapshot>) {
-        let slot = match which {
-            Which::Current => &self.current,
-            Which::Best => &self.best,
-        };
-        *slot.write().unwrap_or_else(|p| p.into_inner()) = Some(snapshot);
-    }
-
-    fn policy(&self, which: Which) -> Option<Arc<Snapshot>> {
-        let slot = match which {
-            Which::Current => &self.current,
-            Which::Best => &self.best,
-        };
-        slot.read().unwrap_or_else(|p| p.into_inner()).clone()
-    }
-}
-
 struct Sched {
     queue: VecDeque<u64>,
     running: HashMap<u64, (Option<JoinHandle<()>>, u64)>,
     shutting_down: bool,
+    /// The store took no writes when the server started (a full disk): nothing is started
+    /// until it does, so resumed jobs are not failed for want of space.
+    held: bool,
 }
 
 pub(crate) struct Shared {
@@ -155,6 +78,9 @@ pub(crate) struct Shared {
     limits: Limits,
     jobs: RwLock<HashMap<u64, Arc<JobHandle>>>,
     sched: Mutex<Sched>,
+    /// Held from a job's id assignment to its place in the queue, so the queue is in id
+    /// order; maps each client `request_id` to the job it created.
+    submissions: Mutex<HashMap<String, u64>>,
     shutdown: watch::Sender<bool>,
 }
 
@@ -171,6 +97,7 @@ impl Manager {
         let store = Store::open(data_dir)?;
         let loaded = store.load_jobs()?;
         let mut jobs = HashMap::new();
+        let mut submissions = HashMap::new();
         let (mut resume, mut pending) = (Vec::new(), Vec::new());
         for (record, last_seq) in loaded {
             match record.state {
@@ -178,8 +105,12 @@ impl Manager {
                 JobState::Pending => pending.push(record.id),
                 _ => {}
             }
+            if let Some(key) = &record.request_id {
+                submissions.insert(key.clone(), record.id);
+            }
             jobs.insert(record.id, Arc::new(JobHandle::new(record, last_seq)));
         }
+        let writable = store.check_writable();
         let shared = Arc::new(Shared {
             store,
             limits: Limits {
@@ -191,27 +122,25 @@ impl Manager {
                 queue: resume.iter().chain(&pending).copied().collect(),
                 running: HashMap::new(),
                 shutting_down: false,
+                held: writable.is_err(),
             }),
+            submissions: Mutex::new(submissions),
             shutdown: watch::channel(false).0,
         });
         let manager = Manager { shared };
-        manager.shared.schedule();
-        // Interrupted jobs that did not get a slot again wait visibly.
-        for id in resume {
-            let job = manager.shared.job(id)?;
-            let waiting = lock(&manager.shared.sched).queue.contains(&id);
-            if waiting {
-                job.emit(
-                    &manager.shared.store,
-                    EventKind::State {
-                        state: JobState::Pending,
-                        reason: "waiting to resume after a server restart".into(),
-                    },
-                    |r| {
-                        r.state = JobState::Pending;
-                        r.reason = "waiting to resume after a server restart".into();
-                    },
-                )?;
+        match writable {
+            Ok(()) => manager.shared.start_resumed(&resume),
+            Err(e) => {
+                eprintln!(
+                    "dojo: the data directory {} takes no writes ({e}); serving reads only, and \
+                     starting jobs once it takes writes again",
+                    manager.shared.store.dir().display()
+                );
+                let shared = manager.shared.clone();
+                std::thread::Builder::new()
+                    .name("dojo-store-wait".into())
+                    .spawn(move || shared.wait_writable(&resume))
+                    .map_err(|e| JobError::Internal(format!("cannot start a thread: {e}")))?;
             }
         }
         Ok(manager)
@@ -222,8 +151,13 @@ impl Manager {
         &self.shared.store
     }
 
-    /// Validates and submits a job; it runs at once if a slot and memory are free.
-    pub fn submit(&self, spec: JobSpec) -> Result<JobRecord, JobError> {
+    /// Validates and submits a job; it runs at once if a slot and memory are free. A
+    /// `request_id` already used returns the job it created (the same spec) instead of a
+    /// second one, so a client can retry a submission whose answer it did not get.
+    pub fn submit(&self, spec: JobSpec, request_id: Option<String>) -> Result<JobRecord, JobError> {
+        if let Some(key) = &request_id {
+            spec::check_request_id(key)?;
+        }
         let valid = validate(&spec)?;
         let limit = self.shared.limits.memory_bytes;
         if valid.memory_bytes > limit {
@@ -235,6 +169,20 @@ impl Manager {
                 limit >> 20
             )));
         }
+        let mut submissions = lock(&self.shared.submissions);
+        if let Some(key) = &request_id
+            && let Some(&id) = submissions.get(key)
+        {
+            let existing = self.shared.job(id)?.record();
+            if existing.spec != valid.spec {
+                return Err(JobError::AlreadyExists(format!(
+                    "request_id {} already created {} with a different spec",
+                    spec::quoted(key),
+                    public_id(id)
+                )));
+            }
+            return Ok(existing);
+        }
         if lock(&self.shared.sched).queue.len() >= MAX_PENDING {
             return Err(JobError::ResourceExhausted(format!(
                 "{MAX_PENDING} jobs are already waiting; stop some or wait"
@@ -242,7 +190,7 @@ impl Manager {
         }
         let mut record = JobRecord {
             id: 0,
-            spec,
+            spec: valid.spec,
             state: JobState::Pending,
             reason: "queued".into(),
             config: valid.config,
@@ -257,23 +205,30 @@ impl Manager {
             last_eval: None,
             checkpoint_step: 0,
             best_score: None,
+            request_id: request_id.clone(),
         };
-        let id = self.shared.store.insert_job(&mut record)?;
-        let job = Arc::new(JobHandle::new(record, 0));
-        job.emit(
-            &self.shared.store,
-            EventKind::State {
+        let submitted = Event {
+            seq: 1,
+            time_ms: record.created_ms,
+            kind: EventKind::State {
                 state: JobState::Pending,
                 reason: "submitted".into(),
             },
-            |_| {},
-        )?;
+        };
+        // The job and its first event in one transaction: a job is in the store with its
+        // history, or not at all.
+        let id = self.shared.store.insert_job(&mut record, &submitted)?;
+        let job = Arc::new(JobHandle::new(record, submitted.seq));
         self.shared
             .jobs
             .write()
             .unwrap_or_else(|p| p.into_inner())
             .insert(id, job.clone());
+        if let Some(key) = request_id {
+            submissions.insert(key, id);
+        }
         lock(&self.shared.sched).queue.push_back(id);
+        drop(submissions);
         self.shared.schedule();
         Ok(job.record())
     }
@@ -317,7 +272,9 @@ impl Manager {
     }
 
     /// Asks a job to stop. A PENDING job is STOPPED at once; a RUNNING one stops after its
-    /// current learner unit and a checkpoint (see [`Manager::get`] for when it has).
+    /// current learner unit and a checkpoint, or, if the unit outlasts [`STOP_GRACE`], at the
+    /// next interruption point within it ([`Manager::wait_ended`] waits for that). Blocking:
+    /// it writes to the store.
     pub fn stop(&self, id: u64) -> Result<JobRecord, JobError> {
         let job = self.shared.job(id)?;
         let mut sched = lock(&self.shared.sched);
@@ -349,7 +306,7 @@ impl Manager {
             return Ok(job.record());
         }
         if sched.running.contains_key(&id) {
-            job.stop.store(STOP_USER, Ordering::SeqCst);
+            job.request_stop(StopRequest::User, STOP_GRACE);
             return Ok(job.record());
         }
         Err(JobError::FailedPrecondition(format!(
@@ -359,8 +316,19 @@ impl Manager {
         )))
     }
 
+    /// Waits until job `id` has ended (in memory: a job whose end the store cannot record
+    /// counts), or `timeout`; then its record.
+    pub async fn wait_ended(&self, id: u64, timeout: Duration) -> Result<JobRecord, JobError> {
+        let job = self.shared.job(id)?;
+        let mut phase = job.phase();
+        // Timing out is not an error: the stop goes on, and the caller reports the job as is.
+        let _ = tokio::time::timeout(timeout, phase.wait_for(|p| p.state.is_terminal())).await;
+        Ok(job.record())
+    }
+
     /// The job's current or best policy (best falls back to current), loading it from the
-    /// data directory when this server process has not trained it.
+    /// data directory when this server process has not trained it. Blocking: it may read a
+    /// file.
     pub fn policy(&self, id: u64, which: Which) -> Result<Arc<Snapshot>, JobError> {
         let job = self.shared.job(id)?;
         for w in [which, Which::Current] {
@@ -381,7 +349,7 @@ impl Manager {
         )))
     }
 
-    /// Applies a policy to one observation.
+    /// Applies a policy to one observation. Blocking: see [`Manager::policy`].
     pub fn act(
         &self,
         id: u64,
@@ -440,13 +408,7 @@ impl Manager {
         let jobs = self.shared.jobs.read().unwrap_or_else(|p| p.into_inner());
         for id in sched.running.keys() {
             if let Some(job) = jobs.get(id) {
-                // A user stop already under way stays a user stop.
-                let _ = job.stop.compare_exchange(
-                    STOP_NONE,
-                    STOP_SHUTDOWN,
-                    Ordering::SeqCst,
-                    Ordering::SeqCst,
-                );
+                job.request_stop(StopRequest::Shutdown, STOP_GRACE);
             }
         }
         drop(sched);
@@ -477,10 +439,56 @@ impl Shared {
             .ok_or_else(|| JobError::NotFound(public_id(id)))
     }
 
+    /// Whether the server is shutting down.
+    fn shutting_down(&self) -> bool {
+        *self.shutdown.borrow()
+    }
+
+    /// Starts what the queue allows after a restart; interrupted jobs that did not get a slot
+    /// again wait visibly.
+    fn start_resumed(self: &Arc<Self>, resume: &[u64]) {
+        self.schedule();
+        for &id in resume {
+            let Ok(job) = self.job(id) else { continue };
+            if !lock(&self.sched).queue.contains(&id) {
+                continue;
+            }
+            let reason = "waiting to resume after a server restart";
+            let recorded = job.emit(
+                &self.store,
+                EventKind::State {
+                    state: JobState::Pending,
+                    reason: reason.into(),
+                },
+                |r| {
+                    r.state = JobState::Pending;
+                    r.reason = reason.into();
+                },
+            );
+            // Only a label: the job waits in the queue whether or not it is recorded.
+            if let Err(e) = recorded {
+                eprintln!("dojo: {}: cannot record that it waits: {e}", public_id(id));
+            }
+        }
+    }
+
+    /// Probes the store until it takes writes (or the server shuts down), then starts jobs.
+    fn wait_writable(self: &Arc<Self>, resume: &[u64]) {
+        while !self.shutting_down() {
+            std::thread::sleep(Duration::from_secs(1));
+            if self.store.check_writable().is_ok() {
+                eprintln!("dojo: the data directory takes writes again; starting jobs");
+                lock(&self.sched).held = false;
+                self.start_resumed(resume);
+                return;
+            }
+        }
+    }
+
     /// Starts queued jobs, in order, while slots and memory allow.
     fn schedule(self: &Arc<Self>) {
         let mut sched = lock(&self.sched);
-        while !sched.shutting_down && sched.running.len() < self.limits.max_jobs {
+        while !sched.shutting_down && !sched.held && sched.running.len() < self.limits.max_jobs {
             let Some(&id) = sched.queue.front() else {
                 break;
             };
@@ -511,7 +519,7 @@ impl Shared {
         }
     }
 
-    /// Called by a runner thread as it exits.
+    /// Called by a runner thread once its job no longer trains, to free its slot.
     fn finished(self: &Arc<Self>, id: u64) {
         lock(&self.sched).running.remove(&id);
         self.schedule();
@@ -575,9 +583,21 @@ mod tests {
             last_eval: None,
             checkpoint_step: 0,
             best_score: None,
+            request_id: None,
         };
-        let id = manager.store().insert_job(&mut record).expect("insert");
-        let job = Arc::new(JobHandle::with_hub(record, 0, 4));
+        let started = Event {
+            seq: 1,
+            time_ms: 0,
+            kind: EventKind::State {
+                state: JobState::Running,
+                reason: "started".into(),
+            },
+        };
+        let id = manager
+            .store()
+            .insert_job(&mut record, &started)
+            .expect("insert");
+        let job = Arc::new(JobHandle::with_hub(record, 1, 4));
         manager
             .shared
             .jobs
@@ -596,7 +616,8 @@ mod tests {
                 state: JobState::Succeeded,
                 reason: "done".into(),
             };
-            job.emit(store, done, |_| {}).expect("emit");
+            job.emit(store, done, |r| r.state = JobState::Succeeded)
+                .expect("emit");
         });
         let first = slow.next().await.expect("an event").expect("ok").seq;
         // The writer ends while one reader is at its first event and the other never read.
@@ -605,18 +626,26 @@ mod tests {
             .expect("join");
         let mut seqs = vec![first];
         seqs.extend(drain(&mut slow, true).await);
-        let all: Vec<u64> = (1..=301).collect();
+        let all: Vec<u64> = (1..=302).collect();
         assert_eq!(seqs, all);
         assert_eq!(drain(&mut idle, false).await, all);
-        // From episode 250: episodes 250..=300 and the end.
+        // From episode 250 (sequence 251): episodes 250..=300 and the end.
         let mut late = manager.follow(id, 250, 0).expect("follow");
         let late = drain(&mut late, false).await;
-        assert_eq!(late, (250..=301).collect::<Vec<u64>>());
+        assert_eq!(late, (251..=302).collect::<Vec<u64>>());
         // Resuming after a sequence number.
         let mut resumed = manager.follow(id, 0, 290).expect("follow");
         assert_eq!(
             drain(&mut resumed, false).await,
-            (291..=301).collect::<Vec<u64>>()
+            (291..=302).collect::<Vec<u64>>()
         );
+        // At or past the last sequence of an ended job: nothing to send, and the stream ends.
+        for after in [302, 303, u64::MAX] {
+            let mut past = manager.follow(id, 0, after).expect("follow");
+            let ended =
+                tokio::time::timeout(std::time::Duration::from_secs(5), drain(&mut past, false))
+                    .await;
+            assert_eq!(ended.expect("the stream ends at once"), Vec::<u64>::new());
+        }
     }
 }

@@ -1,23 +1,26 @@
 //! The runner: one OS thread per running job. It builds or restores the learner, steps it
-//! one unit at a time, records every event (store, then hub), evaluates and checkpoints on
-//! cadence, and checks its stop flag between units.
+//! one unit at a time, records every event (store, then hub), evaluates and checkpoints when
+//! a unit crosses their cadence, and checks its stop flag between units. A stop that a unit
+//! outlasts by [`super::STOP_GRACE`] interrupts the unit; the interrupted learner is dropped
+//! unsaved, so every checkpoint holds a learner between two units.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::time::Duration;
 
-use crate::algo::{self, EpisodeMetrics, Learner};
+use crate::algo::{self, EpisodeMetrics, LearnError, Learner};
 
 use super::{
-    EventKind, JobError, JobHandle, JobState, STOP_NONE, STOP_SHUTDOWN, STOP_USER, Shared,
-    Snapshot, Which, checkpoint_path, now_ms, policy_file, policy_path, public_id, validate,
+    EventKind, JobError, JobHandle, JobState, STOP_GRACE, Shared, Snapshot, StopRequest, Which,
+    checkpoint_path, now_ms, policy_file, policy_path, public_id, validate,
 };
 
 /// How a run ended, short of an error.
 enum End {
     /// Budget spent or stop score reached, with the reason.
     Succeeded(String),
-    /// Stopped by request.
-    Stopped,
+    /// Stopped by request, with the reason.
+    Stopped(String),
     /// The server is shutting down: the job stays RUNNING and resumes at the next start.
     Shutdown,
 }
@@ -36,29 +39,61 @@ pub(super) fn run(shared: Arc<Shared>, job: Arc<JobHandle>) {
         });
     let (state, reason) = match outcome {
         Ok(End::Succeeded(reason)) => (JobState::Succeeded, reason),
-        Ok(End::Stopped) => (JobState::Stopped, "stopped by request".to_owned()),
+        Ok(End::Stopped(reason)) => (JobState::Stopped, reason),
         Ok(End::Shutdown) => {
             shared.finished(job.id);
             return;
         }
         Err(e) => (JobState::Failed, e.to_string()),
     };
-    let recorded = job.emit(
-        &shared.store,
-        EventKind::State {
-            state,
-            reason: reason.clone(),
-        },
-        |r| {
-            r.state = state;
-            r.reason = reason;
-            r.ended_ms = Some(now_ms());
-        },
+    record_end(&shared, &job, state, reason);
+}
+
+/// Records the job's end. When the store refuses (a full disk), the job ends FAILED in memory
+/// at once, for GetJob and every stream, its slot is freed, and this thread keeps trying to
+/// record the end until the store takes it or the server shuts down (the job then stays
+/// RUNNING in the store and resumes from its checkpoint at the next start).
+fn record_end(shared: &Arc<Shared>, job: &JobHandle, state: JobState, reason: String) {
+    let end = |state: JobState, reason: String| {
+        job.emit(
+            &shared.store,
+            EventKind::State {
+                state,
+                reason: reason.clone(),
+            },
+            |r| {
+                r.state = state;
+                r.reason = reason;
+                r.ended_ms = Some(now_ms());
+            },
+        )
+    };
+    let Err(error) = end(state, reason.clone()) else {
+        shared.finished(job.id);
+        return;
+    };
+    eprintln!(
+        "dojo: {}: cannot record its end: {error}",
+        public_id(job.id)
     );
-    if let Err(e) = recorded {
-        eprintln!("dojo: {}: cannot record its end: {e}", public_id(job.id));
-    }
+    let intended = match state {
+        JobState::Failed => reason,
+        _ => format!("it was to end {state} ({reason})"),
+    };
+    job.end_unrecorded(&intended, &error);
+    let reason = format!("{intended}; the store could not record this at first ({error})");
     shared.finished(job.id);
+    let mut wait = Duration::from_millis(100);
+    while !shared.shutting_down() {
+        std::thread::sleep(wait);
+        match end(JobState::Failed, reason.clone()) {
+            Ok(()) => {
+                eprintln!("dojo: {}: its end is recorded", public_id(job.id));
+                return;
+            }
+            Err(_) => wait = (wait * 2).min(Duration::from_secs(5)),
+        }
+    }
 }
 
 /// What the runner has already recorded, to skip events a resumed learner produces again.
@@ -66,6 +101,14 @@ struct Recorded {
     episodes: u64,
     eval_step: u64,
     checkpoint_step: u64,
+}
+
+/// Whether something done every `every` steps, last done at step `last`, is due at step `t`:
+/// a unit ending at `t` crossed one of its multiples since. Units of many steps (PPO's) rarely
+/// land on a multiple, so landing is not the test; and a restart or an interrupted evaluation
+/// leaves one due at the step it resumes at.
+fn due(every: u64, last: u64, t: u64) -> bool {
+    every > 0 && t / every > last / every
 }
 
 fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
@@ -130,19 +173,52 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
     let mut best_dirty = false;
     let mut episodes: Vec<EpisodeMetrics> = Vec::new();
     loop {
-        match job.stop.load(Ordering::SeqCst) {
-            STOP_NONE => {}
-            STOP_USER => {
-                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
-                return Ok(End::Stopped);
+        let t = learner.total_steps();
+        // What the last unit made due. An evaluation an interrupt or a restart left undone
+        // runs here, at the step it was due at, so the history matches an uninterrupted run.
+        if due(spec.eval_every_steps, seen.eval_step, t) {
+            let seed = spec.seed ^ t.rotate_left(32);
+            match learner.evaluate_interruptible(spec.eval_episodes(), seed, &job.interrupt) {
+                Ok(eval) => {
+                    seen.eval_step = t;
+                    if best_score.is_none_or(|b| eval.mean_return > b) {
+                        best_score = Some(eval.mean_return);
+                        job.set_policy(
+                            Which::Best,
+                            Arc::new(Snapshot {
+                                policy: learner.policy(),
+                                step: t,
+                            }),
+                        );
+                        best_dirty = true;
+                    }
+                    let score = best_score;
+                    let rec = eval.clone();
+                    job.emit(store, EventKind::Evaluation(eval), move |r| {
+                        r.last_eval = Some(rec);
+                        r.best_score = score;
+                    })?;
+                }
+                // The learner is untouched; the stop below checkpoints it.
+                Err(LearnError::Interrupted) => {}
+                Err(e) => return Err(e.into()),
             }
-            STOP_SHUTDOWN => {
+        }
+        if due(ckpt_every, seen.checkpoint_step, t) {
+            checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+        }
+        match job.stop_request() {
+            StopRequest::None => {}
+            StopRequest::User => {
+                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+                return Ok(End::Stopped("stopped by request".to_owned()));
+            }
+            StopRequest::Shutdown => {
                 checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
                 return Ok(End::Shutdown);
             }
-            _ => return Ok(End::Shutdown),
         }
-        if learner.total_steps() >= spec.total_steps {
+        if t >= spec.total_steps {
             checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
             return Ok(End::Succeeded(format!(
                 "budget of {} steps spent",
@@ -150,7 +226,12 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
             )));
         }
         episodes.clear();
-        learner.step(&mut |m: &EpisodeMetrics| episodes.push(m.clone()))?;
+        let sink = &mut |m: &EpisodeMetrics| episodes.push(m.clone());
+        match learner.step_interruptible(sink, &job.interrupt) {
+            Ok(()) => {}
+            Err(LearnError::Interrupted) => return abandon(shared, job, &seen, &mut best_dirty),
+            Err(e) => return Err(e.into()),
+        }
         let t = learner.total_steps();
         job.live_steps.store(t, Ordering::Relaxed);
         for m in episodes.drain(..) {
@@ -188,34 +269,41 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
                 )));
             }
         }
-        if spec.eval_every_steps > 0
-            && t.is_multiple_of(spec.eval_every_steps)
-            && t > seen.eval_step
-        {
-            let eval = learner.evaluate(spec.eval_episodes(), spec.seed ^ t.rotate_left(32))?;
-            seen.eval_step = t;
-            if best_score.is_none_or(|b| eval.mean_return > b) {
-                best_score = Some(eval.mean_return);
-                job.set_policy(
-                    Which::Best,
-                    Arc::new(Snapshot {
-                        policy: learner.policy(),
-                        step: t,
-                    }),
-                );
-                best_dirty = true;
-            }
-            let score = best_score;
-            let rec = eval.clone();
-            job.emit(store, EventKind::Evaluation(eval), move |r| {
-                r.last_eval = Some(rec);
-                r.best_score = score;
-            })?;
-        }
-        if t.is_multiple_of(ckpt_every) && t > seen.checkpoint_step {
-            checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
-        }
     }
+}
+
+/// Ends a run whose unit was interrupted. The learner is partway through the unit, so it is
+/// not saved: the job keeps the checkpoint it has, and the served policies are the ones
+/// published at the last episode end.
+fn abandon(
+    shared: &Shared,
+    job: &JobHandle,
+    seen: &Recorded,
+    best_dirty: &mut bool,
+) -> Result<End, JobError> {
+    save_policies(shared, job, best_dirty)?;
+    Ok(match job.stop_request() {
+        StopRequest::Shutdown => End::Shutdown,
+        StopRequest::User | StopRequest::None => End::Stopped(format!(
+            "stopped by request; the unit in progress outlasted the {} s grace and was \
+             abandoned, so the training state is the checkpoint at step {}",
+            STOP_GRACE.as_secs_f64(),
+            seen.checkpoint_step
+        )),
+    })
+}
+
+/// Writes the served policies published so far (the best one only when it changed).
+fn save_policies(shared: &Shared, job: &JobHandle, best_dirty: &mut bool) -> Result<(), JobError> {
+    let store = &shared.store;
+    if let Some(current) = job.policy(Which::Current) {
+        policy_file::save(&policy_path(store, job.id, Which::Current), &current)?;
+    }
+    if *best_dirty && let Some(best) = job.policy(Which::Best) {
+        policy_file::save(&policy_path(store, job.id, Which::Best), &best)?;
+        *best_dirty = false;
+    }
+    Ok(())
 }
 
 /// Writes the checkpoint and the served policies atomically, then records the event.
@@ -228,16 +316,14 @@ fn checkpoint(
 ) -> Result<(), JobError> {
     let store = &shared.store;
     let t = learner.total_steps();
-    let current = Snapshot {
-        policy: learner.policy(),
-        step: t,
-    };
-    policy_file::save(&policy_path(store, job.id, Which::Current), &current)?;
-    job.set_policy(Which::Current, Arc::new(current));
-    if *best_dirty && let Some(best) = job.policy(Which::Best) {
-        policy_file::save(&policy_path(store, job.id, Which::Best), &best)?;
-        *best_dirty = false;
-    }
+    job.set_policy(
+        Which::Current,
+        Arc::new(Snapshot {
+            policy: learner.policy(),
+            step: t,
+        }),
+    );
+    save_policies(shared, job, best_dirty)?;
     if t <= seen.checkpoint_step && checkpoint_path(store, job.id).exists() {
         return Ok(());
     }
@@ -254,4 +340,27 @@ fn checkpoint(
         },
         |r| r.checkpoint_step = t,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::due;
+
+    #[test]
+    fn a_cadence_is_due_when_a_unit_crosses_one_of_its_multiples() {
+        // PPO units of 4096 steps against a cadence of 10000: due after the units ending at
+        // 12288, 20480, 32768 and 40960, where landing on a multiple would never fire.
+        let mut last = 0;
+        let mut fired = Vec::new();
+        for t in (1..=10).map(|k| 4096 * k) {
+            if due(10_000, last, t) {
+                fired.push(t);
+                last = t;
+            }
+        }
+        assert_eq!(fired, [12_288, 20_480, 32_768, 40_960]);
+        assert!(due(100, 0, 100) && !due(100, 100, 150) && due(100, 150, 200));
+        assert!(!due(0, 0, 1_000), "0 means never");
+        assert!(!due(100, 0, 0), "nothing is due before the first step");
+    }
 }

@@ -15,6 +15,12 @@ pub const MAX_TOTAL_STEPS: u64 = 10_000_000_000;
 pub const DEFAULT_EVAL_EPISODES: u32 = 5;
 /// Checkpoint cadence when the spec leaves it at 0.
 pub const DEFAULT_CHECKPOINT_EVERY: u64 = 10_000;
+/// Largest FLOP count of one indivisible piece of training (a gradient step, a PPO minibatch
+/// step) a job may ask for: about 0.4 s on one core at the 170 GFLOP/s dojo's kernels reach,
+/// 150 times the SAC zoo update. A stop request reaches a learner between two such pieces.
+pub const MAX_UPDATE_FLOPS: f64 = 64e9;
+/// Longest client `request_id`.
+pub const MAX_REQUEST_ID_LEN: usize = 128;
 
 /// A job as submitted: environment, algorithm, seed, budget and cadences.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -68,6 +74,8 @@ impl JobSpec {
 /// A spec that passed validation, with what it resolves to.
 #[derive(Debug, Clone)]
 pub struct Validated {
+    /// The spec as it is stored: the one submitted, with the algorithm's canonical name.
+    pub spec: JobSpec,
     /// What the learner is built from.
     pub learner: LearnerSpec,
     /// Every hyperparameter with its value.
@@ -170,7 +178,21 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
     };
     let resolved = algo::resolve(&learner).map_err(|e| learn_error(e, spec))?;
     let memory_bytes = resolved.buffer_bytes.saturating_add(resolved.model_bytes);
+    if resolved.update_flops > MAX_UPDATE_FLOPS {
+        return Err(JobError::ResourceExhausted(format!(
+            "one gradient step of this job would take about {:.0} GFLOP; the server allows at \
+             most {:.0} GFLOP, so that StopJob can interrupt training within its bound (lower \
+             spec.hyperparams.net_arch or batch_size)",
+            resolved.update_flops / 1e9,
+            MAX_UPDATE_FLOPS / 1e9
+        )));
+    }
+    let spec = JobSpec {
+        algo: algo.name().to_owned(),
+        ..spec.clone()
+    };
     Ok(Validated {
+        spec,
         learner,
         config: resolved.config,
         memory_bytes,
@@ -235,6 +257,9 @@ pub struct JobRecord {
     pub checkpoint_step: u64,
     /// Score of the best policy kept so far (evaluation mean, else 100-episode mean).
     pub best_score: Option<f64>,
+    /// The client's idempotency key of the StartJob that created the job.
+    #[serde(default)]
+    pub request_id: Option<String>,
 }
 
 /// The public id of job `id`.
@@ -242,16 +267,48 @@ pub fn public_id(id: u64) -> String {
     format!("job-{id}")
 }
 
-/// Parses a public id (`job-7`); `field` names the request field in the error.
+/// Parses a public id in its one canonical form (`job-7`: no sign, no leading zero, as
+/// [`public_id`] writes it); `field` names the request field in the error.
 pub fn parse_id(text: &str, field: &str) -> Result<u64, JobError> {
     text.strip_prefix("job-")
+        .filter(|n| n.bytes().all(|b| b.is_ascii_digit()) && !n.starts_with('0'))
         .and_then(|n| n.parse::<u64>().ok())
-        .filter(|&n| n > 0)
         .ok_or_else(|| {
             if text.is_empty() {
                 JobError::invalid(field, "required: a job id like \"job-1\"")
             } else {
-                JobError::invalid(field, format!("{text:?} is not a job id like \"job-1\""))
+                JobError::invalid(
+                    field,
+                    format!("{} is not a job id like \"job-1\"", quoted(text)),
+                )
             }
         })
+}
+
+/// Checks a client's idempotency key: 1 to [`MAX_REQUEST_ID_LEN`] printable ASCII characters
+/// (a UUID fits).
+pub fn check_request_id(key: &str) -> Result<(), JobError> {
+    let ok =
+        (1..=MAX_REQUEST_ID_LEN).contains(&key.len()) && key.bytes().all(|b| b.is_ascii_graphic());
+    if ok {
+        Ok(())
+    } else {
+        Err(JobError::invalid(
+            "request_id",
+            format!(
+                "{} is not 1 to {MAX_REQUEST_ID_LEN} printable ASCII characters without spaces",
+                quoted(key)
+            ),
+        ))
+    }
+}
+
+/// `text` in quotes for a message, cut to 200 characters so a huge input cannot make a huge
+/// message.
+pub fn quoted(text: &str) -> String {
+    const MAX: usize = 200;
+    match text.char_indices().nth(MAX) {
+        None => format!("{text:?}"),
+        Some((end, _)) => format!("{:?}...", &text[..end]),
+    }
 }

@@ -113,13 +113,29 @@ impl Store {
             )));
         }
         conn.execute_batch(SCHEMA)?;
-        conn.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+        // Only a new database is written to here, so an existing one opens on a full disk.
+        if version != SCHEMA_VERSION {
+            conn.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+        }
         Ok(Store {
             dir: dir.to_owned(),
             _lock: lock,
             writer: Mutex::new(conn),
             readers: Mutex::new(Vec::new()),
         })
+    }
+
+    /// Whether the database takes a write now: commits a rewrite of the schema version with its
+    /// own value, which appends a page to the write-ahead log and so needs space on disk.
+    pub fn check_writable(&self) -> Result<(), JobError> {
+        self.writer()
+            .pragma_update(None, "user_version", SCHEMA_VERSION)?;
+        Ok(())
+    }
+
+    /// The data directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
     }
 
     /// The directory of job `id`'s files.
@@ -149,8 +165,9 @@ impl Store {
         out
     }
 
-    /// Inserts a new job and returns its id.
-    pub fn insert_job(&self, record: &mut JobRecord) -> Result<u64, JobError> {
+    /// Inserts a new job with the first event of its history, in one transaction, and returns
+    /// its id (also set in `record`).
+    pub fn insert_job(&self, record: &mut JobRecord, first: &Event) -> Result<u64, JobError> {
         let conn = self.writer();
         let tx = conn.unchecked_transaction()?;
         let next: u64 = tx.query_row("SELECT COALESCE(MAX(id), 0) + 1 FROM jobs", [], |r| {
@@ -162,37 +179,17 @@ impl Store {
             "INSERT INTO jobs (id, state, record) VALUES (?1, ?2, ?3)",
             params![next as i64, record.state.name(), json],
         )?;
+        insert_event(&tx, next, first)?;
         tx.commit()?;
         Ok(next)
     }
 
     /// Appends `event` to job `record.id`'s history and saves `record`, in one transaction.
     pub fn append(&self, record: &JobRecord, event: &Event) -> Result<(), JobError> {
-        let data = match &event.kind {
-            EventKind::Episode(m) => serde_json::to_string(m),
-            EventKind::Evaluation(m) => serde_json::to_string(m),
-            other => serde_json::to_string(other),
-        }
-        .map_err(corrupt)?;
-        let episode = match &event.kind {
-            EventKind::Episode(m) => Some(m.episode as i64),
-            _ => None,
-        };
         let json = serde_json::to_string(record).map_err(corrupt)?;
         let conn = self.writer();
         let tx = conn.unchecked_transaction()?;
-        tx.execute(
-            "INSERT INTO events (job_id, seq, kind, episode, time_ms, data)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-            params![
-                record.id as i64,
-                event.seq as i64,
-                event.kind.name(),
-                episode,
-                event.time_ms,
-                data
-            ],
-        )?;
+        insert_event(&tx, record.id, event)?;
         tx.execute(
             "UPDATE jobs SET state = ?2, record = ?3 WHERE id = ?1",
             params![record.id as i64, record.state.name(), json],
@@ -267,6 +264,33 @@ impl Store {
     }
 }
 
+/// Inserts one event row of job `id`.
+fn insert_event(conn: &Connection, id: u64, event: &Event) -> Result<(), JobError> {
+    let data = match &event.kind {
+        EventKind::Episode(m) => serde_json::to_string(m),
+        EventKind::Evaluation(m) => serde_json::to_string(m),
+        other => serde_json::to_string(other),
+    }
+    .map_err(corrupt)?;
+    let episode = match &event.kind {
+        EventKind::Episode(m) => Some(m.episode as i64),
+        _ => None,
+    };
+    conn.execute(
+        "INSERT INTO events (job_id, seq, kind, episode, time_ms, data)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+        params![
+            id as i64,
+            event.seq as i64,
+            event.kind.name(),
+            episode,
+            event.time_ms,
+            data
+        ],
+    )?;
+    Ok(())
+}
+
 /// Writes `bytes` to `path` atomically: a temporary file beside it, fsync, rename, fsync of
 /// the directory. A crash leaves either the old file or the new one, never a torn one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
@@ -275,11 +299,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
         .ok_or_else(|| JobError::Corrupt(format!("{} has no parent", path.display())))?;
     fs::create_dir_all(dir).map_err(|e| JobError::io(dir, e))?;
     let tmp = path.with_extension("tmp");
-    let mut f = fs::File::create(&tmp).map_err(|e| JobError::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| JobError::io(&tmp, e))?;
-    f.sync_all().map_err(|e| JobError::io(&tmp, e))?;
-    drop(f);
-    fs::rename(&tmp, path).map_err(|e| JobError::io(path, e))?;
+    let written = fs::File::create(&tmp)
+        .and_then(|mut f| {
+            f.write_all(bytes)?;
+            f.sync_all()
+        })
+        .and_then(|()| fs::rename(&tmp, path));
+    if let Err(e) = written {
+        // A torn temporary file only takes space (on a full disk, the space others need).
+        let _ = fs::remove_file(&tmp);
+        return Err(JobError::io(path, e));
+    }
     fs::File::open(dir)
         .and_then(|d| d.sync_all())
         .map_err(|e| JobError::io(dir, e))?;

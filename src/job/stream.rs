@@ -1,11 +1,17 @@
 //! Following a job: history from the store, then live events from the hub, by sequence
 //! number, so nothing is sent twice or skipped. A reader that falls behind the hub (or reads
 //! nothing at all) only fills its own bounded channel; the runner never waits for it.
+//!
+//! A stream ends after the job's final state change; and, once the job has ended, as soon as
+//! it has sent what the store holds after its cursor, even when that is nothing (a client
+//! resuming from the last sequence it saw). A job whose end the store could not record (a
+//! full disk) ends its streams with the store's error.
 
 use std::sync::Arc;
 
-use tokio::sync::{broadcast, mpsc};
+use tokio::sync::{broadcast, mpsc, watch};
 
+use super::handle::Phase;
 use super::{Event, EventKind, JobError, JobHandle, Shared};
 
 /// Events read from the store per query.
@@ -106,35 +112,65 @@ impl Follower {
         }
     }
 
-    async fn run(mut self, mut live: broadcast::Receiver<Arc<Event>>) -> Result<(), Done> {
-        let mut shutdown = self.shared.shutdown.subscribe();
+    /// Catches up from the store; `Ok(true)` when the stream is over: the job's final event
+    /// was sent, or the job had ended when the catch-up began (everything recorded is sent).
+    async fn catch_up_or_end(&mut self, phase: &mut watch::Receiver<Phase>) -> Result<bool, Done> {
+        // Read before the store: an end seen here is in the store (or never will be) by now.
+        let ended = phase.borrow_and_update().clone();
         if self.catch_up().await? {
+            return Ok(true);
+        }
+        if !ended.state.is_terminal() {
+            return Ok(false);
+        }
+        if let Some(why) = ended.unrecorded {
+            let _ = self
+                .tx
+                .send(Err(JobError::Unrecorded(why.to_string())))
+                .await;
+        }
+        Ok(true)
+    }
+
+    async fn run(
+        mut self,
+        mut live: broadcast::Receiver<Arc<Event>>,
+        mut phase: watch::Receiver<Phase>,
+    ) -> Result<(), Done> {
+        let mut shutdown = self.shared.shutdown.subscribe();
+        if self.catch_up_or_end(&mut phase).await? {
             return Ok(());
         }
         loop {
-            let received = tokio::select! {
-                r = live.recv() => Some(r),
-                _ = shutdown.wait_for(|&down| down) => None,
+            let ended = tokio::select! {
+                received = live.recv() => match received {
+                    Ok(event) if event.seq <= self.cursor + 1 => self.offer(event).await?,
+                    // Ahead of the cursor (events went by before this receiver saw them) or
+                    // lagged: the store has everything up to the newest event.
+                    Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => self.catch_up().await?,
+                    Err(broadcast::error::RecvError::Closed) => {
+                        self.catch_up().await?;
+                        return Ok(());
+                    }
+                },
+                changed = phase.changed() => match changed {
+                    Ok(()) => self.catch_up_or_end(&mut phase).await?,
+                    Err(_) => return Ok(()),
+                },
+                () = async {
+                    // The guard it returns must not live on in the select's output.
+                    let _ = shutdown.wait_for(|&down| down).await;
+                } => false,
             };
-            let Some(received) = received else {
+            if ended {
+                return Ok(());
+            }
+            if *shutdown.borrow() {
                 let last_sequence = self.cursor;
                 let _ = self
                     .tx
                     .send(Err(JobError::ShuttingDown { last_sequence }))
                     .await;
-                return Ok(());
-            };
-            let ended = match received {
-                Ok(event) if event.seq <= self.cursor + 1 => self.offer(event).await?,
-                // Ahead of the cursor (events went by before this receiver saw them) or
-                // lagged: the store has everything up to the newest event.
-                Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => self.catch_up().await?,
-                Err(broadcast::error::RecvError::Closed) => {
-                    self.catch_up().await?;
-                    return Ok(());
-                }
-            };
-            if ended {
                 return Ok(());
             }
         }
@@ -151,6 +187,7 @@ pub(super) fn follow(
     let (tx, rx) = mpsc::channel(CHANNEL);
     // Subscribe before reading the store, so no event falls between history and live.
     let live = job.hub.subscribe();
+    let phase = job.phase();
     let follower = Follower {
         shared,
         id: job.id,
@@ -162,7 +199,7 @@ pub(super) fn follow(
         tx,
     };
     tokio::spawn(async move {
-        let _ = follower.run(live).await;
+        let _ = follower.run(live, phase).await;
     });
     EventStream { rx }
 }

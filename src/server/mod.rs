@@ -69,10 +69,12 @@ pub fn status(e: JobError) -> Status {
     match e {
         JobError::InvalidArgument { .. } => Status::invalid_argument(e.to_string()),
         JobError::NotFound(_) => Status::not_found(e.to_string()),
+        JobError::AlreadyExists(_) => Status::already_exists(e.to_string()),
         JobError::FailedPrecondition(_) => Status::failed_precondition(e.to_string()),
         JobError::ResourceExhausted(_) => Status::resource_exhausted(e.to_string()),
         JobError::ShuttingDown { .. } => Status::unavailable(e.to_string()),
         JobError::Store(_)
+        | JobError::Unrecorded(_)
         | JobError::Io { .. }
         | JobError::Learn(_)
         | JobError::Corrupt(_)

@@ -1,7 +1,7 @@
 //! The gRPC handlers: unpack, call one `job` function, convert, map the error.
 
 use std::pin::Pin;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tokio_stream::{Stream, StreamExt, wrappers::ReceiverStream};
 use tonic::{Request, Response, Status};
@@ -11,8 +11,9 @@ use crate::job::{self, JobError, Manager};
 use super::pb::{self, dojo_service_server::DojoService};
 use super::{convert, status};
 
-/// How long StopJob waits for a running job to checkpoint and end.
-const STOP_WAIT: Duration = Duration::from_secs(60);
+/// How long StopJob waits for a running job to checkpoint and end before it answers with the
+/// job still RUNNING (the stop goes on).
+const STOP_WAIT: Duration = Duration::from_secs(30);
 
 /// The DojoService implementation over a job [`Manager`].
 pub struct Api {
@@ -49,9 +50,11 @@ impl DojoService for Api {
         &self,
         request: Request<pb::StartJobRequest>,
     ) -> Result<Response<pb::Job>, Status> {
-        let spec = convert::spec_from_proto(request.into_inner().spec).map_err(status)?;
+        let r = request.into_inner();
+        let spec = convert::spec_from_proto(r.spec).map_err(status)?;
+        let request_id = (!r.request_id.is_empty()).then_some(r.request_id);
         let manager = self.manager.clone();
-        let record = blocking(move || manager.submit(spec)).await?;
+        let record = blocking(move || manager.submit(spec, request_id)).await?;
         Ok(Response::new(convert::job(&record)))
     }
 
@@ -111,12 +114,16 @@ impl DojoService for Api {
         request: Request<pb::StopJobRequest>,
     ) -> Result<Response<pb::Job>, Status> {
         let id = job::parse_id(&request.into_inner().job_id, "job_id").map_err(status)?;
-        let mut record = self.manager.stop(id).map_err(status)?;
-        let started = Instant::now();
-        while !record.state.is_terminal() && started.elapsed() < STOP_WAIT {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-            record = self.manager.get(id).map_err(status)?;
-        }
+        let manager = self.manager.clone();
+        let record = blocking(move || manager.stop(id)).await?;
+        let record = if record.state.is_terminal() {
+            record
+        } else {
+            self.manager
+                .wait_ended(id, STOP_WAIT)
+                .await
+                .map_err(status)?
+        };
         Ok(Response::new(convert::job(&record)))
     }
 
@@ -144,10 +151,9 @@ impl DojoService for Api {
         let r = request.into_inner();
         let id = job::parse_id(&r.job_id, "job_id").map_err(status)?;
         let which = convert::which(r.policy, "policy").map_err(status)?;
-        let (action, policy_step) = self
-            .manager
-            .act(id, which, &r.observation, r.stochastic, r.seed)
-            .map_err(status)?;
+        let manager = self.manager.clone();
+        let (action, policy_step) =
+            blocking(move || manager.act(id, which, &r.observation, r.stochastic, r.seed)).await?;
         Ok(Response::new(pb::ActResponse {
             action,
             policy_step,

@@ -131,7 +131,10 @@ pub fn sac_pendulum(steps: u64) -> pb::JobSpec {
 /// Starts a job and returns its id.
 pub async fn start(client: &mut DojoServiceClient<Channel>, spec: pb::JobSpec) -> String {
     client
-        .start_job(pb::StartJobRequest { spec: Some(spec) })
+        .start_job(pb::StartJobRequest {
+            spec: Some(spec),
+            ..Default::default()
+        })
         .await
         .expect("start job")
         .into_inner()
