@@ -129,3 +129,38 @@ def test_watch_rides_out_a_server_restart_and_failed_jobs_exit_1(
         assert main(["--address", server.address, "get", job.job_id]) == 0
     finally:
         server.kill()
+
+
+def test_a_submission_rides_out_a_restart_and_creates_its_job_once(
+    data_dir: Path,
+) -> None:
+    server = DojoServer(data_dir, "--max-jobs", "1").start()
+    try:
+        with Client(server.address) as c:
+            # The same key twice is the same job; the key with another spec is refused.
+            first = c.start_job("sac", "Pendulum-v1", 500, request_id="fixed-key-1")
+            again = c.start_job("sac", "Pendulum-v1", 500, request_id="fixed-key-1")
+            assert again.job_id == first.job_id
+            with pytest.raises(dojo_client.AlreadyExists, match="fixed-key-1"):
+                c.start_job("sac", "Pendulum-v1", 600, request_id="fixed-key-1")
+
+            server.stop()
+            submitted: list[object] = []
+            thread = threading.Thread(
+                target=lambda: submitted.append(
+                    c.start_job("sac", "Pendulum-v1", 500, name="across-restart", retry_for=30)
+                )
+            )
+            thread.start()
+            time.sleep(1.0)  # the call is retrying against a dead port
+            assert thread.is_alive() and not submitted
+            server.start()
+            thread.join(30)
+            assert not thread.is_alive() and len(submitted) == 1
+            named = [j for j in c.list_jobs() if j.spec.name == "across-restart"]
+            assert [j.job_id for j in named] == [submitted[0].job_id]  # type: ignore[attr-defined]
+            with pytest.raises(dojo_client.Unavailable):
+                server.stop()
+                c.start_job("sac", "Pendulum-v1", 500, retry_for=0)
+    finally:
+        server.kill()

@@ -16,6 +16,7 @@ generated from the dojo repository's proto/ when this package was built.
 
 from .client import DEFAULT_ADDRESS, Client, default_address
 from .errors import (
+    AlreadyExists,
     DojoError,
     FailedPrecondition,
     InvalidArgument,
@@ -46,6 +47,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Algorithm",
+    "AlreadyExists",
     "CheckpointEvent",
     "Client",
     "DEFAULT_ADDRESS",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import uuid
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
@@ -131,6 +132,8 @@ class Client:
         eval_every_steps: int = 0,
         eval_episodes: int = 0,
         checkpoint_every_steps: int = 0,
+        request_id: str | None = None,
+        retry_for: float = 10.0,
     ) -> Job:
         """Submits a training job and returns it (RUNNING, or PENDING when the server is full).
 
@@ -140,6 +143,7 @@ class Client:
         (``{"net_arch": [64, 64], "batch_size": 64}``); `env_params` change the physics
         (``{"g": 9.81}``). With `stop_score` the job succeeds once the 100-episode mean
         return reaches it. `seed` None means 0; the same spec and seed give the same run.
+        `request_id` and `retry_for` are as in `submit`.
         """
         spec = JobSpec(
             algo=algo,
@@ -155,12 +159,38 @@ class Client:
             eval_episodes=eval_episodes,
             checkpoint_every_steps=checkpoint_every_steps,
         )
-        return self.submit(spec)
+        return self.submit(spec, request_id=request_id, retry_for=retry_for)
 
-    def submit(self, spec: JobSpec) -> Job:
-        """Submits a job given as a JobSpec (what `start_job` builds from its arguments)."""
-        msg = self._call("StartJob", pb.StartJobRequest(spec=convert.spec_to_proto(spec)))
-        return convert.job(msg)
+    def submit(
+        self, spec: JobSpec, request_id: str | None = None, retry_for: float = 10.0
+    ) -> Job:
+        """Submits a job given as a JobSpec (what `start_job` builds from its arguments).
+
+        The call carries an idempotency key, `request_id` (a new UUID unless given): the
+        server answers a key it has seen with the job that key created. So when the server
+        cannot be reached or is restarting (UNAVAILABLE), which leaves unknown whether the job
+        was created, the call is retried with the same key for up to `retry_for` seconds, and
+        never creates the job twice. `retry_for=0` raises Unavailable at once.
+        """
+        request = pb.StartJobRequest(
+            spec=convert.spec_to_proto(spec), request_id=request_id or uuid.uuid4().hex
+        )
+        give_up = time.monotonic() + retry_for
+        tries = 0
+        while True:
+            try:
+                return convert.job(self._call("StartJob", request))
+            except Unavailable:
+                tries += 1
+                if time.monotonic() >= give_up:
+                    raise
+                time.sleep(min(0.05 * tries, 0.5))
+                try:
+                    grpc.channel_ready_future(self._channel).result(
+                        timeout=max(0.0, give_up - time.monotonic())
+                    )
+                except grpc.FutureTimeoutError:
+                    pass
 
     def get_job(self, job_id: str) -> Job:
         """One job's spec, state and progress."""

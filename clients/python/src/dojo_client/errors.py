@@ -38,6 +38,10 @@ class FailedPrecondition(DojoError):
     """FAILED_PRECONDITION: the job's state forbids the request (e.g. stopping an ended job)."""
 
 
+class AlreadyExists(DojoError):
+    """ALREADY_EXISTS: a StartJob `request_id` already created a job with a different spec."""
+
+
 class ResourceExhausted(DojoError):
     """RESOURCE_EXHAUSTED: over a server limit (job memory, message size)."""
 
@@ -54,6 +58,7 @@ _BY_CODE: dict[grpc.StatusCode, type[DojoError]] = {
     grpc.StatusCode.INVALID_ARGUMENT: InvalidArgument,
     grpc.StatusCode.NOT_FOUND: NotFound,
     grpc.StatusCode.FAILED_PRECONDITION: FailedPrecondition,
+    grpc.StatusCode.ALREADY_EXISTS: AlreadyExists,
     grpc.StatusCode.RESOURCE_EXHAUSTED: ResourceExhausted,
     grpc.StatusCode.UNAUTHENTICATED: Unauthenticated,
     grpc.StatusCode.UNAVAILABLE: Unavailable,
