@@ -129,7 +129,10 @@ impl Physics for CartPole {
             Some(s) if s.len() == 4 && s.iter().all(|v| v.is_finite()) => [s[0], s[1], s[2], s[3]],
             Some(s) => {
                 return Err(EnvError::InvalidState {
-                    reason: format!("{ID} takes [x, x_dot, theta, theta_dot], finite; got {s:?}"),
+                    reason: format!(
+                        "{ID} takes [x, x_dot, theta, theta_dot], finite; got {}",
+                        crate::shorten(&format!("{s:?}"))
+                    ),
                 });
             }
         };

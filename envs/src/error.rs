@@ -1,6 +1,23 @@
-//! The one error type of the environment layer.
+//! The one error type of the environment layer, and [`shorten`], which every layer above uses
+//! to quote a caller's value in a message.
+
+use std::borrow::Cow;
 
 use thiserror::Error;
+
+/// Most characters of a caller's value that a message quotes.
+pub const QUOTE_LIMIT: usize = 200;
+
+/// `text` cut to [`QUOTE_LIMIT`] characters, with "..." when it was longer: how an error message
+/// quotes a value it was given. A server sends the message whole (gRPC puts it in a header that
+/// clients limit to a few kB), so a message must not grow with the value it complains about.
+/// It lives in this crate, the lowest that quotes input, so every layer cuts the same way.
+pub fn shorten(text: &str) -> Cow<'_, str> {
+    match text.char_indices().nth(QUOTE_LIMIT) {
+        None => Cow::Borrowed(text),
+        Some((end, _)) => Cow::Owned(format!("{}...", &text[..end])),
+    }
+}
 
 /// Everything that can go wrong when making, resetting or stepping an environment.
 ///
@@ -9,7 +26,7 @@ use thiserror::Error;
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum EnvError {
     /// The id is not in the registry.
-    #[error("unknown environment {id:?}; available: {available}")]
+    #[error("unknown environment {:?}; available: {available}", shorten(.id))]
     UnknownEnv {
         /// The id that was asked for.
         id: String,
@@ -17,7 +34,7 @@ pub enum EnvError {
         available: String,
     },
     /// A parameter name the environment does not have.
-    #[error("{env} has no parameter {name:?}; its parameters are: {allowed}")]
+    #[error("{env} has no parameter {:?}; its parameters are: {allowed}", shorten(.name))]
     UnknownParameter {
         /// Environment id.
         env: String,
@@ -27,13 +44,16 @@ pub enum EnvError {
         allowed: String,
     },
     /// A parameter value outside its allowed range or set.
-    #[error("{env}: parameter {name} = {value} is out of range; allowed: {allowed}")]
+    #[error(
+        "{env}: parameter {} = {value} is out of range; allowed: {allowed}",
+        shorten(.name)
+    )]
     InvalidParameter {
         /// Environment id.
         env: String,
         /// Parameter name.
         name: String,
-        /// The rejected value, as given.
+        /// The rejected value, as given (a string quoted, and cut by [`shorten`]).
         value: String,
         /// The allowed range or set, e.g. `[0, 20]` or `one of sparse, dense`.
         allowed: String,
@@ -76,3 +96,31 @@ pub enum EnvError {
 
 /// Shorthand for results of this crate.
 pub type Result<T, E = EnvError> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shorten_cuts_long_text_on_a_character_boundary() {
+        assert_eq!(shorten("short"), "short");
+        let exact = "x".repeat(QUOTE_LIMIT);
+        assert_eq!(shorten(&exact), exact);
+        let long = "\u{e9}".repeat(QUOTE_LIMIT + 1);
+        let cut = shorten(&long);
+        assert_eq!(cut.chars().count(), QUOTE_LIMIT + 3);
+        assert!(cut.ends_with("\u{e9}..."), "{cut}");
+    }
+
+    #[test]
+    fn messages_quote_at_most_the_limit() {
+        let e = EnvError::UnknownParameter {
+            env: "Pendulum-v1".into(),
+            name: "n".repeat(100_000),
+            allowed: "g, m, l".into(),
+        };
+        let message = e.to_string();
+        assert!(message.len() < QUOTE_LIMIT + 100, "{}", message.len());
+        assert!(message.contains("nnn...\""), "{message}");
+    }
+}

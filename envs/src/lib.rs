@@ -38,8 +38,8 @@ mod vector;
 
 pub use batch::{Batched, Physics};
 pub use env::{Env, EnvRng, GoalEnv, ResetOptions, Step};
-pub use error::{EnvError, Result};
-pub use params::{ParamKind, ParamReader, ParamSpec, ParamValue, Params, parse_value};
+pub use error::{EnvError, QUOTE_LIMIT, Result, shorten};
+pub use params::{ParamKind, ParamReader, ParamSpec, ParamValue, Params, check_names, parse_value};
 pub use registry::{ENVS, EnvEntry, entry, make, make_vec, spec};
 pub use space::BoxSpace;
 pub use spec::{EnvSpec, GoalSpec, RewardType};

@@ -696,7 +696,10 @@ impl Physics for LunarLander {
     fn reset(&mut self, i: usize, rng: &mut EnvRng, state: Option<&[f64]>) -> Result<()> {
         if let Some(s) = state {
             return Err(EnvError::InvalidState {
-                reason: format!("{ID} starts from a random state and takes none; got {s:?}"),
+                reason: format!(
+                    "{ID} starts from a random state and takes none; got {}",
+                    crate::shorten(&format!("{s:?}"))
+                ),
             });
         }
         self.logs[i].rng_at_reset = Some(rng.clone());

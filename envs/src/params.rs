@@ -10,7 +10,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{EnvError, Result};
+use crate::error::{EnvError, Result, shorten};
 
 /// A parameter value as a user gives it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -188,16 +188,7 @@ pub struct ParamReader<'a> {
 impl<'a> ParamReader<'a> {
     /// Checks that every key of `params` is declared in `specs`.
     pub fn new(env: &'a str, specs: &'a [ParamSpec], params: &'a Params) -> Result<Self> {
-        if let Some(name) = params
-            .keys()
-            .find(|k| !specs.iter().any(|s| s.name == k.as_str()))
-        {
-            return Err(EnvError::UnknownParameter {
-                env: env.to_owned(),
-                name: name.clone(),
-                allowed: specs.iter().map(|s| s.name).collect::<Vec<_>>().join(", "),
-            });
-        }
+        check_names(env, specs, params.keys().map(String::as_str))?;
         Ok(Self { env, specs, params })
     }
 
@@ -209,10 +200,15 @@ impl<'a> ParamReader<'a> {
     }
 
     fn invalid(&self, spec: &ParamSpec, value: &ParamValue) -> EnvError {
+        let value = match value {
+            // Cut before quoting, so the cut value still reads as a quoted string.
+            ParamValue::Text(s) => format!("{:?}", shorten(s)),
+            v => v.to_string(),
+        };
         EnvError::InvalidParameter {
             env: self.env.to_owned(),
             name: spec.name.to_owned(),
-            value: value.to_string(),
+            value,
             allowed: spec.kind.allowed(),
         }
     }
@@ -278,6 +274,26 @@ impl<'a> ParamReader<'a> {
                 .ok_or_else(|| self.invalid(spec, &ParamValue::Text(s.clone()))),
             Some(v) => Err(self.invalid(spec, v)),
         }
+    }
+}
+
+/// Checks that every name in `names` is declared in `specs` (environment `env`), before any
+/// value is read: an unknown name is the first thing to fix, whatever its value.
+pub fn check_names<'n>(
+    env: &str,
+    specs: &[ParamSpec],
+    names: impl IntoIterator<Item = &'n str>,
+) -> Result<()> {
+    match names
+        .into_iter()
+        .find(|name| !specs.iter().any(|s| s.name == *name))
+    {
+        None => Ok(()),
+        Some(name) => Err(EnvError::UnknownParameter {
+            env: env.to_owned(),
+            name: name.to_owned(),
+            allowed: specs.iter().map(|s| s.name).collect::<Vec<_>>().join(", "),
+        }),
     }
 }
 

@@ -109,7 +109,10 @@ impl Physics for Pendulum {
             Some(&[th, thdot]) if th.is_finite() && thdot.is_finite() => (th, thdot),
             Some(s) => {
                 return Err(EnvError::InvalidState {
-                    reason: format!("{ID} takes [theta, theta_dot], finite; got {s:?}"),
+                    reason: format!(
+                        "{ID} takes [theta, theta_dot], finite; got {}",
+                        crate::shorten(&format!("{s:?}"))
+                    ),
                 });
             }
         };
