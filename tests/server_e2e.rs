@@ -475,7 +475,7 @@ async fn every_input_error_has_its_status_code() {
                 s.hyperparams.insert("batch_size".into(), num(-3.0));
             }),
             "spec.hyperparams.batch_size",
-            "expected",
+            "a whole number from 1 to 65536",
         ),
         (
             Box::new(|s| {

@@ -8,9 +8,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::hyper::{self, Config, HyperParams, Schedule};
+use super::hyper::{self, Config, HyperParams, Schedule, Validator};
 use super::noise::NoiseType;
-use super::td3::{Td3, Td3Config, validate_td3, zoo_preset};
+use super::td3::{Td3, Td3Config, visit_td3, zoo_preset};
 use super::{LearnError, LearnerSpec};
 
 /// DDPG hyperparameters: TD3's fields with Stable-Baselines3's DDPG defaults.
@@ -38,8 +38,8 @@ impl Config for DdpgConfig {
         zoo_preset(env_id)
     }
 
-    fn validate(&self) -> Result<(), LearnError> {
-        validate_td3::<Self>(&self.0)
+    fn visit(&self, v: &mut Validator<'_>) {
+        visit_td3(&self.0, v);
     }
 }
 

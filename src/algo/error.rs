@@ -1,12 +1,13 @@
 //! Errors of the learning layer.
 
+use dojo_envs::shorten;
 use thiserror::Error;
 
 /// What can go wrong building, running or restoring a learner.
 #[derive(Debug, Error)]
 pub enum LearnError {
     /// The algorithm name is not one dojo has.
-    #[error("unknown algorithm {name:?}; available: {available}")]
+    #[error("unknown algorithm {:?}; available: {available}", shorten(.name))]
     UnknownAlgo {
         /// The name given.
         name: String,
@@ -14,7 +15,10 @@ pub enum LearnError {
         available: String,
     },
     /// A hyperparameter name the algorithm does not have.
-    #[error("{algo} has no hyperparameter {name:?}; its hyperparameters are: {allowed}")]
+    #[error(
+        "{algo} has no hyperparameter {:?}; its hyperparameters are: {allowed}",
+        shorten(.name)
+    )]
     UnknownHyperparameter {
         /// Algorithm.
         algo: &'static str,
@@ -30,7 +34,7 @@ pub enum LearnError {
         algo: &'static str,
         /// Name.
         name: String,
-        /// The value given.
+        /// The value given, as JSON (cut by [`dojo_envs::shorten`]).
         value: String,
         /// What would be accepted.
         allowed: String,

@@ -3,13 +3,17 @@
 //! Each algorithm's config is a serde struct whose field names are Stable-Baselines3's. A run's
 //! configuration is built in three layers: the struct's `Default` (SB3's defaults), the
 //! environment's preset (rl-baselines3-zoo's tuned values), then the user's overrides. Overrides
-//! are checked by name against the struct's fields, then by type, then by each config's
-//! `validate`, and every rejection names the hyperparameter and what it accepts.
+//! are checked by name against the struct's fields (every name before any value), then by type,
+//! then by range. Each config declares what its fields allow once, in [`Config::visit`]; the
+//! range check and the message of a type error both read that declaration, so every rejection
+//! names the hyperparameter and says in words what it accepts ("a whole number from 1 to
+//! 65536"), never serde's "expected usize".
 
 use std::collections::BTreeMap;
 use std::fmt;
 
-use serde::de::DeserializeOwned;
+use dojo_envs::shorten;
+use serde::de::{self, DeserializeOwned, Unexpected, Visitor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -31,7 +35,7 @@ pub fn parse_assignment(text: &str) -> Option<(String, Value)> {
     Some((key.to_owned(), value))
 }
 
-/// A config that knows its algorithm's name and the ranges of its fields.
+/// A config that knows its algorithm's name and what each of its fields allows.
 pub trait Config: Serialize + DeserializeOwned + Default + Clone {
     /// Algorithm name for messages.
     const ALGO: &'static str;
@@ -39,31 +43,226 @@ pub trait Config: Serialize + DeserializeOwned + Default + Clone {
     /// The zoo preset for an environment id (empty when the zoo has none).
     fn preset(env_id: &str) -> HyperParams;
 
-    /// Checks value ranges and combinations; errors name the field.
-    fn validate(&self) -> Result<(), LearnError>;
+    /// Declares every field, with its value and what it allows, to `v`, then the rules that
+    /// tie fields together. This is the one list of ranges: the range check
+    /// ([`Config::validate`]) and the message of a type error ([`Config::allowed`]) both read
+    /// it. Every field is declared unconditionally, so a question about it always has an answer.
+    fn visit(&self, v: &mut Validator<'_>);
+
+    /// Checks value ranges and combinations; the error names the first field that fails.
+    fn validate(&self) -> Result<(), LearnError> {
+        let mut v = Validator::checking(Self::ALGO);
+        self.visit(&mut v);
+        v.finish()
+    }
+
+    /// What field `name` allows, in words; `None` for a name [`Config::visit`] does not declare.
+    fn allowed(name: &str) -> Option<String> {
+        let mut v = Validator::asking(Self::ALGO, name);
+        Self::default().visit(&mut v);
+        v.answer
+    }
 }
 
-/// An error for field `name` of algorithm `C`.
-pub fn invalid<C: Config>(name: &str, value: impl fmt::Display, allowed: &str) -> LearnError {
+/// The visitor of [`Config::visit`]: either checks each declared field (recording the first
+/// failure), or answers what one field allows without checking anything.
+pub struct Validator<'q> {
+    algo: &'static str,
+    /// The field asked about; `None` checks instead.
+    asking: Option<&'q str>,
+    error: Option<LearnError>,
+    answer: Option<String>,
+}
+
+impl<'q> Validator<'q> {
+    /// A validator that checks every declaration.
+    pub fn checking(algo: &'static str) -> Self {
+        Self {
+            algo,
+            asking: None,
+            error: None,
+            answer: None,
+        }
+    }
+
+    /// A validator that only records what field `name` allows.
+    pub fn asking(algo: &'static str, name: &'q str) -> Self {
+        Self {
+            asking: Some(name),
+            ..Self::checking(algo)
+        }
+    }
+
+    /// The first failure of the visit, if any.
+    pub fn finish(self) -> Result<(), LearnError> {
+        self.error.map_or(Ok(()), Err)
+    }
+
+    /// Declares field `name` with its value, whether the value is allowed, and (built only when
+    /// needed) what is allowed. The first declaration of a name is its answer, so a rule added
+    /// after a field's own range does not change what a type error says about it.
+    pub fn rule(
+        &mut self,
+        name: &str,
+        ok: bool,
+        value: impl fmt::Display,
+        allowed: impl FnOnce() -> String,
+    ) {
+        match self.asking {
+            Some(asked) => {
+                if asked == name && self.answer.is_none() {
+                    self.answer = Some(allowed());
+                }
+            }
+            None => {
+                if !ok && self.error.is_none() {
+                    let value = shorten(&value.to_string()).into_owned();
+                    self.error = Some(invalid(self.algo, name, value, &allowed()));
+                }
+            }
+        }
+    }
+
+    /// A whole number in `[lo, hi]`.
+    pub fn whole<T: PartialOrd + fmt::Display + Copy>(&mut self, name: &str, x: T, lo: T, hi: T) {
+        let ok = x >= lo && x <= hi;
+        self.rule(name, ok, x, || format!("a whole number from {lo} to {hi}"));
+    }
+
+    /// A number in `[lo, hi]`.
+    pub fn number(&mut self, name: &str, x: f64, lo: f64, hi: f64) {
+        let ok = x >= lo && x <= hi;
+        self.rule(name, ok, x, || number_in(lo, hi));
+    }
+
+    /// `null`, or a number in `[lo, hi]`.
+    pub fn optional_number(&mut self, name: &str, x: Option<f64>, lo: f64, hi: f64) {
+        let ok = x.is_none_or(|x| x >= lo && x <= hi);
+        self.rule(name, ok, Shown(x), || {
+            format!("null or {}", number_in(lo, hi))
+        });
+    }
+
+    /// A [`Schedule`] whose first value is in `[lo, hi]`.
+    pub fn schedule(&mut self, name: &str, s: Schedule, lo: f64, hi: f64) {
+        let x = s.initial();
+        let ok = x >= lo && x <= hi;
+        self.rule(name, ok, x, || schedule_in(lo, hi));
+    }
+
+    /// `null`, or a [`Schedule`] whose first value is in `[lo, hi]`.
+    pub fn optional_schedule(&mut self, name: &str, s: Option<Schedule>, lo: f64, hi: f64) {
+        let x = s.map(Schedule::initial);
+        let ok = x.is_none_or(|x| x >= lo && x <= hi);
+        self.rule(name, ok, Shown(x), || {
+            format!("null, {}", schedule_in(lo, hi))
+        });
+    }
+
+    /// Layer widths: a non-empty list of whole numbers in `[lo, hi]`.
+    pub fn widths(&mut self, name: &str, widths: &[usize], lo: usize, hi: usize) {
+        let ok = !widths.is_empty() && widths.iter().all(|w| (lo..=hi).contains(w));
+        self.rule(name, ok, format_args!("{widths:?}"), || {
+            format!("a non-empty list of whole numbers from {lo} to {hi}")
+        });
+    }
+
+    /// A flag; any boolean is allowed.
+    pub fn flag(&mut self, name: &str) {
+        self.rule(name, true, "", || "true or false".to_owned());
+    }
+
+    /// One of named options; the type already holds only these, so nothing is checked.
+    pub fn one_of(&mut self, name: &str, options: &[&str]) {
+        self.rule(name, true, "", || {
+            let quoted: Vec<_> = options.iter().map(|o| format!("{o:?}")).collect();
+            format!("one of {}", quoted.join(", "))
+        });
+    }
+}
+
+/// `value` as JSON shows it: `null` for `None`.
+struct Shown(Option<f64>);
+
+impl fmt::Display for Shown {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(x) => write!(f, "{x}"),
+            None => f.write_str("null"),
+        }
+    }
+}
+
+/// A bound as people write it: `1e-8` rather than `0.00000001`.
+struct Bound(f64);
+
+impl fmt::Display for Bound {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let x = self.0.abs();
+        if x != 0.0 && !(1e-3..1e6).contains(&x) {
+            write!(f, "{:e}", self.0)
+        } else {
+            write!(f, "{}", self.0)
+        }
+    }
+}
+
+fn number_in(lo: f64, hi: f64) -> String {
+    format!("a number in [{}, {}]", Bound(lo), Bound(hi))
+}
+
+fn schedule_in(lo: f64, hi: f64) -> String {
+    let (lo, hi) = (Bound(lo), Bound(hi));
+    format!(
+        "a number in [{lo}, {hi}], or \"lin_<start>\" (from start down to 0 over the run) with \
+         start in [{lo}, {hi}]"
+    )
+}
+
+/// An error for field `name` of algorithm `algo`; `value` is shown as it is, so the caller
+/// cuts it (see [`dojo_envs::shorten`]).
+fn invalid(algo: &'static str, name: &str, value: String, allowed: &str) -> LearnError {
     LearnError::InvalidHyperparameter {
-        algo: C::ALGO,
+        algo,
         name: name.to_owned(),
-        value: value.to_string(),
+        value,
         allowed: allowed.to_owned(),
     }
 }
 
-/// Checks `lo <= x <= hi`.
-pub fn check_range<C: Config, T: PartialOrd + fmt::Display + Copy>(
-    name: &str,
-    x: T,
-    lo: T,
-    hi: T,
+/// A JSON value as a message quotes it: a string cut before it is quoted (so the quote still
+/// closes), anything else cut as written.
+fn quoted(value: &Value) -> String {
+    match value {
+        Value::String(s) => Value::String(shorten(s).into_owned()).to_string(),
+        v => shorten(&v.to_string()).into_owned(),
+    }
+}
+
+/// The field names of `C`, from its defaults.
+fn field_names<C: Config>() -> Vec<String> {
+    match serde_json::to_value(C::default()) {
+        Ok(Value::Object(fields)) => fields.keys().cloned().collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Checks that every name is a field of `C`: an unknown name is the first thing to fix,
+/// whatever its value.
+pub fn check_names<'n, C: Config>(
+    names: impl IntoIterator<Item = &'n str>,
 ) -> Result<(), LearnError> {
-    if x >= lo && x <= hi {
-        Ok(())
-    } else {
-        Err(invalid::<C>(name, x, &format!("[{lo}, {hi}]")))
+    let fields = field_names::<C>();
+    match names
+        .into_iter()
+        .find(|name| !fields.iter().any(|f| f == name))
+    {
+        None => Ok(()),
+        Some(name) => Err(LearnError::UnknownHyperparameter {
+            algo: C::ALGO,
+            name: name.to_owned(),
+            allowed: fields.join(", "),
+        }),
     }
 }
 
@@ -73,20 +272,15 @@ pub fn resolve<C: Config>(env_id: &str, overrides: &HyperParams) -> Result<C, Le
     let Value::Object(mut fields) = defaults.clone() else {
         unreachable!("configs are structs")
     };
-    let allowed = || fields_list(&defaults);
-    for (name, value) in C::preset(env_id).into_iter().chain(overrides.clone()) {
-        if !fields.contains_key(&name) {
-            return Err(LearnError::UnknownHyperparameter {
-                algo: C::ALGO,
-                name,
-                allowed: allowed(),
-            });
-        }
+    let preset = C::preset(env_id);
+    check_names::<C>(preset.keys().chain(overrides.keys()).map(String::as_str))?;
+    for (name, value) in preset.into_iter().chain(overrides.clone()) {
         // Deserialise this one field alone first, so a type error names it.
         let mut single = defaults.clone();
         single[&name] = value.clone();
         if let Err(e) = serde_json::from_value::<C>(single) {
-            return Err(invalid::<C>(&name, &value, &type_hint(&e.to_string())));
+            let allowed = C::allowed(&name).unwrap_or_else(|| type_hint(&e.to_string()));
+            return Err(invalid(C::ALGO, &name, quoted(&value), &allowed));
         }
         fields.insert(name, value);
     }
@@ -96,19 +290,14 @@ pub fn resolve<C: Config>(env_id: &str, overrides: &HyperParams) -> Result<C, Le
     Ok(config)
 }
 
-fn fields_list(defaults: &Value) -> String {
-    defaults
-        .as_object()
-        .map(|o| o.keys().cloned().collect::<Vec<_>>().join(", "))
-        .unwrap_or_default()
-}
-
-/// Turns serde's "invalid type: string \"x\", expected f32" into "expected f32".
+/// Turns serde's "invalid type: string \"x\", expected f32" into "expected f32": the fallback
+/// for a field [`Config::visit`] does not declare.
 fn type_hint(message: &str) -> String {
-    match message.find("expected") {
-        Some(i) => message[i..].to_owned(),
-        None => message.to_owned(),
-    }
+    let hint = match message.find("expected") {
+        Some(i) => &message[i..],
+        None => message,
+    };
+    shorten(hint).into_owned()
 }
 
 /// A learning-rate (or clip-range) schedule over training progress, as in the zoo:
@@ -150,31 +339,61 @@ impl Serialize for Schedule {
 
 impl<'de> Deserialize<'de> for Schedule {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Number(f64),
-            Text(String),
-        }
-        match Raw::deserialize(d)? {
-            Raw::Number(x) => Ok(Schedule::Constant(x)),
-            Raw::Text(t) => t
-                .strip_prefix("lin_")
+        number_or_word(d, "a number or \"lin_<start>\"", Schedule::Constant, |t| {
+            t.strip_prefix("lin_")
                 .and_then(|x| x.parse().ok())
                 .map(|start| Schedule::Linear { start })
-                .ok_or_else(|| serde::de::Error::custom("expected a number or \"lin_<start>\"")),
-        }
+        })
     }
 }
 
-/// Validates a schedule's start value.
-pub fn check_schedule<C: Config>(
-    name: &str,
-    s: Schedule,
-    lo: f64,
-    hi: f64,
-) -> Result<(), LearnError> {
-    check_range::<C, f64>(name, s.initial(), lo, hi)
+/// Reads a hyperparameter that is a number or a word (`"lin_<start>"`, `"auto"`): `number`
+/// maps a number, `word` a string (`None` refuses it). `expecting` names the forms, so serde's
+/// error says what is allowed; an untagged enum would say only that no variant matched.
+pub(crate) fn number_or_word<'de, D, T>(
+    d: D,
+    expecting: &'static str,
+    number: fn(f64) -> T,
+    word: fn(&str) -> Option<T>,
+) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    struct Forms<T> {
+        expecting: &'static str,
+        number: fn(f64) -> T,
+        word: fn(&str) -> Option<T>,
+    }
+
+    impl<T> Visitor<'_> for Forms<T> {
+        type Value = T;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str(self.expecting)
+        }
+
+        fn visit_f64<E: de::Error>(self, x: f64) -> Result<T, E> {
+            Ok((self.number)(x))
+        }
+
+        fn visit_i64<E: de::Error>(self, x: i64) -> Result<T, E> {
+            Ok((self.number)(x as f64))
+        }
+
+        fn visit_u64<E: de::Error>(self, x: u64) -> Result<T, E> {
+            Ok((self.number)(x as f64))
+        }
+
+        fn visit_str<E: de::Error>(self, t: &str) -> Result<T, E> {
+            (self.word)(t).ok_or_else(|| E::invalid_value(Unexpected::Str(&shorten(t)), &self))
+        }
+    }
+
+    d.deserialize_any(Forms {
+        expecting,
+        number,
+        word,
+    })
 }
 
 /// A JSON object from `(name, value)` pairs, for presets.
@@ -184,7 +403,106 @@ pub fn params<const N: usize>(pairs: [(&str, Value); N]) -> HyperParams {
 
 #[cfg(test)]
 mod tests {
+    use super::super::{ddpg::DdpgConfig, ppo::PpoConfig, sac::SacConfig, td3::Td3Config};
     use super::*;
+    use serde_json::json;
+
+    fn every_field_is_declared<C: Config>() {
+        let names = field_names::<C>();
+        assert!(names.len() > 10, "{}: {names:?}", C::ALGO);
+        for name in names {
+            assert!(
+                C::allowed(&name).is_some(),
+                "{}: {name} is not declared in visit",
+                C::ALGO
+            );
+        }
+        assert_eq!(C::allowed("no_such_field"), None);
+    }
+
+    #[test]
+    fn every_field_of_every_config_says_what_it_allows() {
+        every_field_is_declared::<DdpgConfig>();
+        every_field_is_declared::<Td3Config>();
+        every_field_is_declared::<SacConfig>();
+        every_field_is_declared::<PpoConfig>();
+    }
+
+    fn error<C: Config>(overrides: &[(&str, Value)]) -> String {
+        let overrides = overrides
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), v.clone()))
+            .collect();
+        match resolve::<C>("Pendulum-v1", &overrides) {
+            Ok(_) => panic!("{} accepted {overrides:?}", C::ALGO),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn type_errors_and_range_errors_say_the_same_range() {
+        let words = "allowed: a whole number from 1 to 100000000";
+        for value in [json!(1e18), json!(0), json!(-5), json!(2.5), json!("big")] {
+            let message = error::<SacConfig>(&[("buffer_size", value)]);
+            assert!(message.contains(words), "{message}");
+        }
+        let message = error::<PpoConfig>(&[("gamma", json!("high"))]);
+        assert!(
+            message.ends_with("allowed: a number in [0, 1]"),
+            "{message}"
+        );
+        let message = error::<Td3Config>(&[("learning_rate", json!(true))]);
+        assert!(
+            message.contains("allowed: a number in [1e-8, 1], or \"lin_<start>\""),
+            "{message}"
+        );
+        let message = error::<PpoConfig>(&[("clip_range_vf", json!([1]))]);
+        assert!(
+            message.contains("allowed: null, a number in [1e-6, 1e6]"),
+            "{message}"
+        );
+        // A rule over several fields does not replace a field's own range.
+        let message = error::<PpoConfig>(&[("n_steps", json!("long"))]);
+        assert!(message.contains("from 1 to 1000000"), "{message}");
+        let message = error::<PpoConfig>(&[("n_steps", json!(1_000_000)), ("n_envs", json!(11))]);
+        assert!(message.contains("n_steps * n_envs"), "{message}");
+    }
+
+    #[test]
+    fn an_unknown_name_is_reported_before_any_value() {
+        // "batch_size" sorts first, and its value is of the wrong type.
+        let message = error::<SacConfig>(&[("batch_size", json!("big")), ("zzz", json!(1))]);
+        assert!(message.contains("no hyperparameter \"zzz\""), "{message}");
+    }
+
+    #[test]
+    fn a_long_value_is_quoted_cut() {
+        let long = "x".repeat(100_000);
+        let message = error::<SacConfig>(&[("net_arch", json!(long))]);
+        assert!(message.len() < 600, "{} bytes", message.len());
+        assert!(message.contains("xxx...\" is invalid"), "{message}");
+        let message = error::<SacConfig>(&[(long.as_str(), json!(1))]);
+        assert!(message.len() < 600, "{} bytes", message.len());
+    }
+
+    #[test]
+    fn numbers_or_words_say_which_forms_they_take() {
+        let e = serde_json::from_value::<Schedule>(json!(true)).unwrap_err();
+        assert!(e.to_string().contains("a number or \"lin_<start>\""), "{e}");
+        let e = serde_json::from_value::<Schedule>(json!("lin_x")).unwrap_err();
+        assert!(e.to_string().contains("a number or \"lin_<start>\""), "{e}");
+        let e = serde_json::from_value::<super::super::sac::EntCoef>(json!([1])).unwrap_err();
+        assert!(e.to_string().contains("\"auto_<initial>\""), "{e}");
+        let e = serde_json::from_value::<super::super::sac::TargetEntropy>(json!("x")).unwrap_err();
+        assert!(e.to_string().contains("\"auto\" or a number"), "{e}");
+    }
+
+    #[test]
+    fn bounds_read_as_people_write_them() {
+        assert_eq!(number_in(1e-8, 1.0), "a number in [1e-8, 1]");
+        assert_eq!(number_in(-1e3, 1e6), "a number in [-1000, 1e6]");
+        assert_eq!(number_in(0.0, 0.5), "a number in [0, 0.5]");
+    }
 
     #[test]
     fn assignments_parse_as_json_or_text() {

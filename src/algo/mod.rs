@@ -168,6 +168,20 @@ pub fn default_hyperparams(algo: Algo) -> serde_json::Value {
     value.unwrap_or_default()
 }
 
+/// Checks that every name is a hyperparameter of `algo`. Resolving checks the same, but this
+/// needs no values, so an unknown name can be reported before a value that could not be read.
+pub fn check_hyperparameter_names<'n>(
+    algo: Algo,
+    names: impl IntoIterator<Item = &'n str>,
+) -> Result<(), LearnError> {
+    match algo {
+        Algo::Ddpg => hyper::check_names::<ddpg::DdpgConfig>(names),
+        Algo::Td3 => hyper::check_names::<td3::Td3Config>(names),
+        Algo::Sac => hyper::check_names::<sac::SacConfig>(names),
+        Algo::Ppo => hyper::check_names::<ppo::PpoConfig>(names),
+    }
+}
+
 /// The rl-baselines3-zoo preset of `algo` for `env_id` (empty where the zoo has none).
 pub fn preset(algo: Algo, env_id: &str) -> HyperParams {
     use hyper::Config;

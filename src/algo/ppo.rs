@@ -39,7 +39,7 @@ use crate::buffer::{RolloutBatch, RolloutBuffer, RolloutStep};
 use crate::nn::{Activation, Adam, AdamConfig, Init, Mlp, MlpCache, NnError, clip_grad_norm_many};
 
 use super::checkpoint::{Checkpoint, CheckpointWriter};
-use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_schedule};
+use super::hyper::{self, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::{LearnRng, standard_normal};
 use super::off_policy::{self, finite};
@@ -202,54 +202,40 @@ impl Config for PpoConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), LearnError> {
-        check_schedule::<Self>("learning_rate", self.learning_rate, 1e-8, 1.0)?;
-        check_range::<Self, usize>("n_steps", self.n_steps, 1, 1_000_000)?;
-        check_range::<Self, usize>("n_envs", self.n_envs, 1, 1024)?;
-        check_range::<Self, usize>("batch_size", self.batch_size, 1, 65_536)?;
-        check_range::<Self, u32>("n_epochs", self.n_epochs, 1, 1000)?;
-        check_range::<Self, f64>("gamma", self.gamma, 0.0, 1.0)?;
-        check_range::<Self, f64>("gae_lambda", self.gae_lambda, 0.0, 1.0)?;
-        check_schedule::<Self>("clip_range", self.clip_range, 1e-6, 10.0)?;
-        check_range::<Self, f64>("ent_coef", self.ent_coef, 0.0, 10.0)?;
-        check_range::<Self, f64>("vf_coef", self.vf_coef, 0.0, 100.0)?;
-        if let Some(clip) = self.clip_range_vf {
-            check_schedule::<Self>("clip_range_vf", clip, 1e-6, 1e6)?;
-        }
-        check_range::<Self, f64>("max_grad_norm", self.max_grad_norm, 1e-8, 1e6)?;
-        if let Some(target) = self.kl_target {
-            check_range::<Self, f64>("kl_target", target, 1e-8, 10.0)?;
-        }
-        if let Some(target) = self.target_kl {
-            check_range::<Self, f64>("target_kl", target, 1e-8, 10.0)?;
-        }
-        check_range::<Self, f64>("kl_beta", self.kl_beta, 1e-8, 1e6)?;
-        check_range::<Self, f64>("log_std_init", self.log_std_init, -20.0, 5.0)?;
-        check_range::<Self, usize>("threads", self.threads, 1, 64)?;
-        if self.net_arch.is_empty() || self.net_arch.iter().any(|&w| w == 0 || w > 4096) {
-            return Err(hyper::invalid::<Self>(
-                "net_arch",
-                format!("{:?}", self.net_arch),
-                "a non-empty list of widths in [1, 4096]",
-            ));
-        }
-        let rollout = self.n_steps * self.n_envs;
-        if rollout > 10_000_000 {
-            return Err(hyper::invalid::<Self>(
-                "n_steps",
-                self.n_steps,
-                "n_steps * n_envs of at most 10,000,000 transitions",
-            ));
-        }
+    fn visit(&self, v: &mut Validator<'_>) {
+        v.schedule("learning_rate", self.learning_rate, 1e-8, 1.0);
+        v.whole("n_steps", self.n_steps, 1, 1_000_000);
+        v.whole("batch_size", self.batch_size, 1, 65_536);
+        v.whole("n_epochs", self.n_epochs, 1, 1000);
+        v.number("gamma", self.gamma, 0.0, 1.0);
+        v.number("gae_lambda", self.gae_lambda, 0.0, 1.0);
+        v.schedule("clip_range", self.clip_range, 1e-6, 10.0);
+        v.flag("normalize_advantage");
+        v.number("ent_coef", self.ent_coef, 0.0, 10.0);
+        v.number("vf_coef", self.vf_coef, 0.0, 100.0);
+        v.optional_schedule("clip_range_vf", self.clip_range_vf, 1e-6, 1e6);
+        v.number("max_grad_norm", self.max_grad_norm, 1e-8, 1e6);
+        v.optional_number("kl_target", self.kl_target, 1e-8, 10.0);
+        v.optional_number("target_kl", self.target_kl, 1e-8, 10.0);
+        v.number("kl_beta", self.kl_beta, 1e-8, 1e6);
+        v.whole("n_envs", self.n_envs, 1, 1024);
+        v.widths("net_arch", &self.net_arch, 1, 4096);
+        v.one_of("activation_fn", &["tanh", "relu"]);
+        v.number("log_std_init", self.log_std_init, -20.0, 5.0);
+        v.flag("ortho_init");
+        v.whole("threads", self.threads, 1, 64);
+        // Rules over several fields, after each field's own range (which may have failed, so
+        // the product must not overflow).
+        let rollout = self.n_steps.saturating_mul(self.n_envs);
+        v.rule("n_steps", rollout <= 10_000_000, self.n_steps, || {
+            "n_steps * n_envs of at most 10,000,000 transitions".to_owned()
+        });
         // A one-row minibatch has no standard deviation to normalise by (SB3 asserts the same).
-        if self.normalize_advantage && (self.batch_size < 2 || rollout < 2) {
-            return Err(hyper::invalid::<Self>(
-                "batch_size",
-                self.batch_size,
-                "at least 2, with n_steps * n_envs at least 2, when normalize_advantage is true",
-            ));
-        }
-        Ok(())
+        let normalizable = !self.normalize_advantage || (self.batch_size >= 2 && rollout >= 2);
+        v.rule("batch_size", normalizable, self.batch_size, || {
+            "at least 2, with n_steps * n_envs at least 2, when normalize_advantage is true"
+                .to_owned()
+        });
     }
 }
 

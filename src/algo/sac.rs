@@ -18,7 +18,7 @@ use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
 use super::checkpoint::{Checkpoint, CheckpointWriter};
-use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_schedule};
+use super::hyper::{self, Config, HyperParams, Schedule, Validator, number_or_word};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::{self, Collector, LoopSettings, finite};
@@ -151,45 +151,42 @@ impl Config for SacConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), LearnError> {
-        check_schedule::<Self>("learning_rate", self.learning_rate, 1e-8, 1.0)?;
-        check_range::<Self, usize>("buffer_size", self.buffer_size, 1, 100_000_000)?;
-        check_range::<Self, usize>("batch_size", self.batch_size, 1, 65_536)?;
-        check_range::<Self, f64>("tau", self.tau, 1e-6, 1.0)?;
-        check_range::<Self, f64>("gamma", self.gamma, 0.0, 1.0)?;
-        check_range::<Self, u32>("train_freq", self.train_freq, 1, 1_000_000)?;
-        check_range::<Self, u32>("gradient_steps", self.gradient_steps, 1, 10_000)?;
-        check_range::<Self, u32>(
+    fn visit(&self, v: &mut Validator<'_>) {
+        v.schedule("learning_rate", self.learning_rate, 1e-8, 1.0);
+        v.whole("buffer_size", self.buffer_size, 1, 100_000_000);
+        v.whole("learning_starts", self.learning_starts, 0, u64::MAX);
+        v.whole("batch_size", self.batch_size, 1, 65_536);
+        v.number("tau", self.tau, 1e-6, 1.0);
+        v.number("gamma", self.gamma, 0.0, 1.0);
+        v.whole("train_freq", self.train_freq, 1, 1_000_000);
+        v.whole("gradient_steps", self.gradient_steps, 1, 10_000);
+        let (EntCoef::Auto { initial: alpha } | EntCoef::Fixed(alpha)) = self.ent_coef;
+        v.rule("ent_coef", alpha > 0.0 && alpha <= 1e3, alpha, || {
+            "\"auto\", \"auto_<x>\" (tuned from x) or a number x (fixed), with x in (0, 1000]"
+                .to_owned()
+        });
+        v.whole(
             "target_update_interval",
             self.target_update_interval,
             1,
             1_000_000,
-        )?;
-        check_range::<Self, usize>("threads", self.threads, 1, 64)?;
-        check_range::<Self, u32>("n_sampled_goal", self.n_sampled_goal, 0, 64)?;
-        match self.ent_coef {
-            EntCoef::Auto { initial } | EntCoef::Fixed(initial)
-                if !(initial > 0.0 && initial <= 1e3) =>
-            {
-                return Err(hyper::invalid::<Self>(
-                    "ent_coef",
-                    initial,
-                    "\"auto\", \"auto_<x>\" or a number, x in (0, 1000]",
-                ));
-            }
-            _ => {}
-        }
-        if let TargetEntropy::Value(h) = self.target_entropy {
-            check_range::<Self, f64>("target_entropy", h, -1e3, 1e3)?;
-        }
-        if self.net_arch.is_empty() || self.net_arch.iter().any(|&w| w == 0 || w > 4096) {
-            return Err(hyper::invalid::<Self>(
-                "net_arch",
-                format!("{:?}", self.net_arch),
-                "a non-empty list of widths in [1, 4096]",
-            ));
-        }
-        Ok(())
+        );
+        let entropy = match self.target_entropy {
+            TargetEntropy::Auto => None,
+            TargetEntropy::Value(h) => Some(h),
+        };
+        v.rule(
+            "target_entropy",
+            entropy.is_none_or(|h| (-1e3..=1e3).contains(&h)),
+            entropy.unwrap_or_default(),
+            || "\"auto\" (-dim(action)) or a number in [-1000, 1000]".to_owned(),
+        );
+        v.widths("net_arch", &self.net_arch, 1, 4096);
+        v.flag("use_value_network");
+        v.whole("threads", self.threads, 1, 64);
+        v.whole("n_sampled_goal", self.n_sampled_goal, 0, 64);
+        v.one_of("goal_selection_strategy", &["future", "final", "episode"]);
+        v.flag("normalize");
     }
 }
 
@@ -895,13 +892,6 @@ impl Learner for Sac {
 
 // --- serde for the "auto" / number hyperparameters -------------------------------------------
 
-#[derive(Serialize, Deserialize)]
-#[serde(untagged)]
-enum NumberOrText {
-    Number(f64),
-    Text(String),
-}
-
 impl Serialize for EntCoef {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match *self {
@@ -914,17 +904,18 @@ impl Serialize for EntCoef {
 
 impl<'de> Deserialize<'de> for EntCoef {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        match NumberOrText::deserialize(d)? {
-            NumberOrText::Number(x) => Ok(EntCoef::Fixed(x)),
-            NumberOrText::Text(t) if t == "auto" => Ok(EntCoef::Auto { initial: 1.0 }),
-            NumberOrText::Text(t) => t
-                .strip_prefix("auto_")
-                .and_then(|x| x.parse().ok())
-                .map(|initial| EntCoef::Auto { initial })
-                .ok_or_else(|| {
-                    serde::de::Error::custom("expected \"auto\", \"auto_<initial>\" or a number")
-                }),
-        }
+        number_or_word(
+            d,
+            "\"auto\", \"auto_<initial>\" or a number",
+            EntCoef::Fixed,
+            |t| match t {
+                "auto" => Some(EntCoef::Auto { initial: 1.0 }),
+                _ => t
+                    .strip_prefix("auto_")
+                    .and_then(|x| x.parse().ok())
+                    .map(|initial| EntCoef::Auto { initial }),
+            },
+        )
     }
 }
 
@@ -939,10 +930,8 @@ impl Serialize for TargetEntropy {
 
 impl<'de> Deserialize<'de> for TargetEntropy {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        match NumberOrText::deserialize(d)? {
-            NumberOrText::Number(x) => Ok(TargetEntropy::Value(x)),
-            NumberOrText::Text(t) if t == "auto" => Ok(TargetEntropy::Auto),
-            NumberOrText::Text(_) => Err(serde::de::Error::custom("expected \"auto\" or a number")),
-        }
+        number_or_word(d, "\"auto\" or a number", TargetEntropy::Value, |t| {
+            (t == "auto").then_some(TargetEntropy::Auto)
+        })
     }
 }

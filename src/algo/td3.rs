@@ -16,7 +16,7 @@ use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
 use super::checkpoint::{Checkpoint, CheckpointWriter};
-use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_schedule};
+use super::hyper::{self, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::{ActionNoise, LearnRng, NoiseType, standard_normal};
 use super::off_policy::{self, Collector, LoopSettings, finite};
@@ -121,32 +121,29 @@ pub fn zoo_preset(env_id: &str) -> HyperParams {
     }
 }
 
-/// Range checks shared by TD3 and DDPG.
-pub fn validate_td3<C: Config>(c: &Td3Config) -> Result<(), LearnError> {
-    check_schedule::<C>("learning_rate", c.learning_rate, 1e-8, 1.0)?;
-    check_range::<C, usize>("buffer_size", c.buffer_size, 1, 100_000_000)?;
-    check_range::<C, usize>("batch_size", c.batch_size, 1, 65_536)?;
-    check_range::<C, f64>("tau", c.tau, 1e-6, 1.0)?;
-    check_range::<C, f64>("gamma", c.gamma, 0.0, 1.0)?;
-    check_range::<C, u32>("train_freq", c.train_freq, 1, 1_000_000)?;
-    check_range::<C, u32>("gradient_steps", c.gradient_steps, 1, 10_000)?;
-    check_range::<C, u32>("policy_delay", c.policy_delay, 1, 1_000)?;
-    check_range::<C, f64>("target_policy_noise", c.target_policy_noise, 0.0, 10.0)?;
-    check_range::<C, f64>("target_noise_clip", c.target_noise_clip, 0.0, 10.0)?;
-    check_range::<C, usize>("n_critics", c.n_critics, 1, 10)?;
-    check_range::<C, f64>("noise_std", c.noise_std, 0.0, 10.0)?;
-    check_range::<C, f64>("ou_theta", c.ou_theta, 0.0, 100.0)?;
-    check_range::<C, f64>("ou_dt", c.ou_dt, 1e-6, 1.0)?;
-    check_range::<C, usize>("threads", c.threads, 1, 64)?;
-    check_range::<C, u32>("n_sampled_goal", c.n_sampled_goal, 0, 64)?;
-    if c.net_arch.is_empty() || c.net_arch.iter().any(|&w| w == 0 || w > 4096) {
-        return Err(hyper::invalid::<C>(
-            "net_arch",
-            format!("{:?}", c.net_arch),
-            "a non-empty list of widths in [1, 4096]",
-        ));
-    }
-    Ok(())
+/// What each field allows, shared by TD3 and DDPG (see [`Config::visit`]).
+pub fn visit_td3(c: &Td3Config, v: &mut Validator<'_>) {
+    v.schedule("learning_rate", c.learning_rate, 1e-8, 1.0);
+    v.whole("buffer_size", c.buffer_size, 1, 100_000_000);
+    v.whole("learning_starts", c.learning_starts, 0, u64::MAX);
+    v.whole("batch_size", c.batch_size, 1, 65_536);
+    v.number("tau", c.tau, 1e-6, 1.0);
+    v.number("gamma", c.gamma, 0.0, 1.0);
+    v.whole("train_freq", c.train_freq, 1, 1_000_000);
+    v.whole("gradient_steps", c.gradient_steps, 1, 10_000);
+    v.whole("policy_delay", c.policy_delay, 1, 1_000);
+    v.number("target_policy_noise", c.target_policy_noise, 0.0, 10.0);
+    v.number("target_noise_clip", c.target_noise_clip, 0.0, 10.0);
+    v.whole("n_critics", c.n_critics, 1, 10);
+    v.widths("net_arch", &c.net_arch, 1, 4096);
+    v.one_of("noise_type", &["none", "normal", "ou"]);
+    v.number("noise_std", c.noise_std, 0.0, 10.0);
+    v.number("ou_theta", c.ou_theta, 0.0, 100.0);
+    v.number("ou_dt", c.ou_dt, 1e-6, 1.0);
+    v.whole("threads", c.threads, 1, 64);
+    v.whole("n_sampled_goal", c.n_sampled_goal, 0, 64);
+    v.one_of("goal_selection_strategy", &["future", "final", "episode"]);
+    v.flag("normalize");
 }
 
 impl Config for Td3Config {
@@ -156,8 +153,8 @@ impl Config for Td3Config {
         zoo_preset(env_id)
     }
 
-    fn validate(&self) -> Result<(), LearnError> {
-        validate_td3::<Self>(self)
+    fn visit(&self, v: &mut Validator<'_>) {
+        visit_td3(self, v);
     }
 }
 
