@@ -68,12 +68,20 @@ pub enum LearnError {
     /// A checkpoint that cannot be read.
     #[error("bad checkpoint: {0}")]
     Checkpoint(String),
-    /// An observation of the wrong size or with non-finite values.
-    #[error("observation has {got} values, expected {expected} finite values")]
+    /// An observation of the wrong size.
+    #[error("observation has {got} values; the observation space has {expected}")]
     Observation {
         /// Values given.
         got: usize,
         /// Values expected.
         expected: usize,
+    },
+    /// An observation containing NaN or an infinity.
+    #[error("observation[{index}] is {value}, not a finite number")]
+    NonFiniteObservation {
+        /// Index of the first offending value.
+        index: usize,
+        /// The value.
+        value: f32,
     },
 }

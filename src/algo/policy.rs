@@ -244,11 +244,15 @@ impl Policy {
         deterministic: bool,
         rng: &mut LearnRng,
     ) -> Result<Vec<f32>, super::LearnError> {
-        if observation.len() != self.obs_dim || !observation.iter().all(|x| x.is_finite()) {
+        if observation.len() != self.obs_dim {
             return Err(super::LearnError::Observation {
                 got: observation.len(),
                 expected: self.obs_dim,
             });
+        }
+        if let Some((index, &value)) = observation.iter().enumerate().find(|(_, x)| !x.is_finite())
+        {
+            return Err(super::LearnError::NonFiniteObservation { index, value });
         }
         let a = self.action_space.dim();
         let out = match &self.normalizer {
