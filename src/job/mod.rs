@@ -31,7 +31,7 @@ pub use event::{Event, EventKind, JobState, now_ms};
 pub use policy_file::Snapshot;
 pub use spec::{
     DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
-    Validated, parse_id, public_id, validate,
+    Validated, check_names, parse_id, public_id, validate,
 };
 pub use store::Store;
 pub use stream::EventStream;
@@ -225,6 +225,7 @@ impl Manager {
     /// Validates and submits a job; it runs at once if a slot and memory are free.
     pub fn submit(&self, spec: JobSpec) -> Result<JobRecord, JobError> {
         let valid = validate(&spec)?;
+        let spec = valid.canonical(spec);
         let limit = self.shared.limits.memory_bytes;
         if valid.memory_bytes > limit {
             return Err(JobError::ResourceExhausted(format!(

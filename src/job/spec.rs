@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::algo::{self, Algo, EvalMetrics, HyperParams, LearnError, LearnerSpec};
-use dojo_envs::{EnvError, Params};
+use dojo_envs::{EnvError, Params, shorten};
 
 use super::{JobError, JobState};
 
@@ -76,20 +76,32 @@ pub struct Validated {
     pub memory_bytes: u64,
 }
 
+impl Validated {
+    /// `spec` as it is stored: the algorithm under its canonical name, so a job submitted as
+    /// "Sac" is shown, listed and filtered as "sac".
+    pub fn canonical(&self, spec: JobSpec) -> JobSpec {
+        JobSpec {
+            algo: self.learner.algo.name().to_owned(),
+            ..spec
+        }
+    }
+}
+
 fn check_label(key: &str, value: &str) -> Result<(), JobError> {
     let key_ok = (1..=63).contains(&key.len())
         && key
             .bytes()
             .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b"_.-".contains(&b));
+    let field = || format!("spec.labels[{:?}]", shorten(key));
     if !key_ok {
         return Err(JobError::invalid(
-            format!("spec.labels[{key:?}]"),
+            field(),
             "label keys are 1-63 characters of a-z, 0-9, '_', '.', '-'",
         ));
     }
     if value.len() > 200 {
         return Err(JobError::invalid(
-            format!("spec.labels[{key:?}]"),
+            field(),
             "label values are at most 200 characters",
         ));
     }
@@ -121,7 +133,8 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
             format!("required; one of {}", Algo::ALL.map(Algo::name).join(", ")),
         ));
     }
-    let algo: Algo = spec.algo.parse().map_err(|e| learn_error(e, spec))?;
+    let given = |name: &str| spec.hyperparams.contains_key(name);
+    let algo: Algo = spec.algo.parse().map_err(|e| learn_error(e, &given))?;
     if !(1..=MAX_TOTAL_STEPS).contains(&spec.total_steps) {
         return Err(JobError::invalid(
             "spec.total_steps",
@@ -168,7 +181,13 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
         seed: spec.seed,
         total_steps: spec.total_steps,
     };
-    let resolved = algo::resolve(&learner).map_err(|e| learn_error(e, spec))?;
+    check_names(
+        &spec.env_id,
+        &spec.algo,
+        spec.env_params.keys().map(String::as_str),
+        spec.hyperparams.keys().map(String::as_str),
+    )?;
+    let resolved = algo::resolve(&learner).map_err(|e| learn_error(e, &given))?;
     let memory_bytes = resolved.buffer_bytes.saturating_add(resolved.model_bytes);
     Ok(Validated {
         learner,
@@ -177,14 +196,38 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
     })
 }
 
-/// Names the spec field a learning-layer error is about.
-fn learn_error(e: LearnError, spec: &JobSpec) -> JobError {
+/// Checks that every environment parameter and hyperparameter name exists, for a known
+/// environment and algorithm (an unknown one is left for [`validate`] to report). An unknown
+/// name is what to fix first, so this runs before any value is read: `validate` calls it, and
+/// so does a caller that found a value it cannot even represent (a NaN, a list where an
+/// environment parameter belongs), before reporting that value.
+pub fn check_names<'n>(
+    env_id: &str,
+    algo: &str,
+    env_params: impl IntoIterator<Item = &'n str>,
+    hyperparams: impl IntoIterator<Item = &'n str> + Clone,
+) -> Result<(), JobError> {
+    let given = |name: &str| hyperparams.clone().into_iter().any(|n| n == name);
+    if let Ok(entry) = dojo_envs::entry(env_id) {
+        dojo_envs::check_names(entry.id, entry.params, env_params)
+            .map_err(|e| learn_error(e.into(), &given))?;
+    }
+    if let Ok(algo) = algo.parse::<Algo>() {
+        algo::check_hyperparameter_names(algo, hyperparams.clone())
+            .map_err(|e| learn_error(e, &given))?;
+    }
+    Ok(())
+}
+
+/// Names the spec field a learning-layer error is about; `given` says which hyperparameters
+/// the spec sets.
+fn learn_error(e: LearnError, given: &dyn Fn(&str) -> bool) -> JobError {
     let field = match &e {
         LearnError::UnknownAlgo { .. } | LearnError::Incompatible { .. } => "spec.algo".to_owned(),
         LearnError::UnknownHyperparameter { name, .. }
         | LearnError::InvalidHyperparameter { name, .. } => {
-            if spec.hyperparams.contains_key(name) {
-                format!("spec.hyperparams.{name}")
+            if given(name) {
+                format!("spec.hyperparams.{}", shorten(name))
             } else {
                 // A preset value the override of another field made invalid.
                 "spec.hyperparams".to_owned()
@@ -193,7 +236,7 @@ fn learn_error(e: LearnError, spec: &JobSpec) -> JobError {
         LearnError::Env(EnvError::UnknownEnv { .. }) => "spec.env_id".to_owned(),
         LearnError::Env(
             EnvError::UnknownParameter { name, .. } | EnvError::InvalidParameter { name, .. },
-        ) => format!("spec.env_params.{name}"),
+        ) => format!("spec.env_params.{}", shorten(name)),
         LearnError::Env(_) => "spec.env_params".to_owned(),
         _ => "spec".to_owned(),
     };
@@ -251,7 +294,10 @@ pub fn parse_id(text: &str, field: &str) -> Result<u64, JobError> {
             if text.is_empty() {
                 JobError::invalid(field, "required: a job id like \"job-1\"")
             } else {
-                JobError::invalid(field, format!("{text:?} is not a job id like \"job-1\""))
+                JobError::invalid(
+                    field,
+                    format!("{:?} is not a job id like \"job-1\"", shorten(text)),
+                )
             }
         })
 }
