@@ -6,7 +6,7 @@ use prost_types::value::Kind;
 
 use crate::algo::{self, Algo, EpisodeMetrics, EvalMetrics};
 use crate::job::{self, Event, EventKind, JobError, JobRecord, JobState};
-use dojo_envs::{ParamKind, ParamValue};
+use dojo_envs::{ParamKind, ParamValue, shorten};
 
 use super::pb;
 
@@ -34,7 +34,10 @@ pub fn json_from_value(v: &prost_types::Value, field: &str) -> Result<serde_json
         Some(Kind::StructValue(s)) => serde_json::Value::Object(
             s.fields
                 .iter()
-                .map(|(k, x)| Ok((k.clone(), json_from_value(x, &format!("{field}.{k}"))?)))
+                .map(|(k, x)| {
+                    let path = format!("{field}.{}", shorten(k));
+                    Ok((k.clone(), json_from_value(x, &path)?))
+                })
                 .collect::<Result<_, JobError>>()?,
         ),
     })
@@ -88,21 +91,42 @@ fn param_value(v: &prost_types::Value, field: &str) -> Result<ParamValue, JobErr
 /// The domain spec of a request's spec.
 pub fn spec_from_proto(spec: Option<pb::JobSpec>) -> Result<job::JobSpec, JobError> {
     let spec = spec.ok_or_else(|| JobError::invalid("spec", "required"))?;
-    let env_params = spec
-        .env_params
-        .iter()
-        .map(|(k, v)| Ok((k.clone(), param_value(v, &format!("spec.env_params.{k}"))?)))
-        .collect::<Result<_, JobError>>()?;
-    let hyperparams = spec
-        .hyperparams
+    // In name order, so that of several bad values the same one is reported every time.
+    let env_params: BTreeMap<_, _> = spec.env_params.iter().collect();
+    let hyperparams: BTreeMap<_, _> = spec.hyperparams.iter().collect();
+    let values = env_params
         .iter()
         .map(|(k, v)| {
-            Ok((
-                k.clone(),
-                json_from_value(v, &format!("spec.hyperparams.{k}"))?,
-            ))
+            let field = format!("spec.env_params.{}", shorten(k));
+            Ok(((*k).clone(), param_value(v, &field)?))
         })
-        .collect::<Result<_, JobError>>()?;
+        .collect::<Result<_, JobError>>()
+        .and_then(|env_params| {
+            let hyperparams = hyperparams
+                .iter()
+                .map(|(k, v)| {
+                    let field = format!("spec.hyperparams.{}", shorten(k));
+                    Ok(((*k).clone(), json_from_value(v, &field)?))
+                })
+                .collect::<Result<_, JobError>>()?;
+            Ok((env_params, hyperparams))
+        });
+    let (env_params, hyperparams) = match values {
+        Ok(values) => values,
+        Err(bad_value) => {
+            // An unknown name is what to fix, whatever its value: the job layer reports it
+            // first when it validates, so it does here too.
+            let env_names: Vec<&str> = env_params.keys().map(|k| k.as_str()).collect();
+            let hyper_names: Vec<&str> = hyperparams.keys().map(|k| k.as_str()).collect();
+            job::check_names(
+                &spec.env_id,
+                &spec.algo,
+                env_names.iter().copied(),
+                hyper_names.iter().copied(),
+            )?;
+            return Err(bad_value);
+        }
+    };
     Ok(job::JobSpec {
         name: spec.name,
         labels: spec.labels.into_iter().collect(),

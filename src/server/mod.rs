@@ -2,6 +2,7 @@
 //! bearer-token authentication and TLS. This layer only converts between protobuf and the
 //! [`crate::job`] domain and maps [`JobError`] to status codes.
 
+pub mod codec;
 mod convert;
 mod service;
 
@@ -14,7 +15,7 @@ use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::service::{Interceptor, interceptor::InterceptedService};
 use tonic::transport::{Identity, Server, ServerTlsConfig};
-use tonic::{Request, Status};
+use tonic::{Code, Request, Status};
 
 use crate::job::{JobError, Limits, Manager};
 
@@ -64,20 +65,40 @@ pub struct ServeConfig {
     pub tls: Option<(PathBuf, PathBuf)>,
 }
 
+/// Longest status message, in bytes. The message travels in the `grpc-message` header,
+/// percent-encoded (up to 3 bytes a byte), and clients refuse headers past 8-16 kB (grpc-core
+/// at random between its soft and hard limits). Messages quote at most
+/// [`dojo_envs::QUOTE_LIMIT`] characters of a value; this bound is the last line of defence.
+pub const MAX_MESSAGE_BYTES: usize = 2048;
+
 /// Maps the job layer's error to a status code; this is the only place that does.
 pub fn status(e: JobError) -> Status {
-    match e {
-        JobError::InvalidArgument { .. } => Status::invalid_argument(e.to_string()),
-        JobError::NotFound(_) => Status::not_found(e.to_string()),
-        JobError::FailedPrecondition(_) => Status::failed_precondition(e.to_string()),
-        JobError::ResourceExhausted(_) => Status::resource_exhausted(e.to_string()),
-        JobError::ShuttingDown { .. } => Status::unavailable(e.to_string()),
+    let code = match e {
+        JobError::InvalidArgument { .. } => Code::InvalidArgument,
+        JobError::NotFound(_) => Code::NotFound,
+        JobError::FailedPrecondition(_) => Code::FailedPrecondition,
+        JobError::ResourceExhausted(_) => Code::ResourceExhausted,
+        JobError::ShuttingDown { .. } => Code::Unavailable,
         JobError::Store(_)
         | JobError::Io { .. }
         | JobError::Learn(_)
         | JobError::Corrupt(_)
-        | JobError::Internal(_) => Status::internal(e.to_string()),
+        | JobError::Internal(_) => Code::Internal,
+    };
+    Status::new(code, bounded(e.to_string()))
+}
+
+/// `message` cut to [`MAX_MESSAGE_BYTES`] on a character boundary, ending in "..." when cut.
+fn bounded(mut message: String) -> String {
+    if message.len() > MAX_MESSAGE_BYTES {
+        let mut end = MAX_MESSAGE_BYTES - "...".len();
+        while !message.is_char_boundary(end) {
+            end -= 1;
+        }
+        message.truncate(end);
+        message.push_str("...");
     }
+    message
 }
 
 /// Checks the bearer token when one is configured.
@@ -184,4 +205,28 @@ pub async fn serve(
     let _ = tokio::task::spawn_blocking(move || stopping.shutdown()).await;
     served?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_messages_are_bounded() {
+        let short = status(JobError::invalid("spec.name", "at most 200 characters"));
+        assert_eq!(short.code(), Code::InvalidArgument);
+        assert_eq!(short.message(), "spec.name: at most 200 characters");
+        // Two-byte characters, so the cut falls inside one unless it looks for a boundary.
+        for reason in ["x".repeat(100_000), "\u{e9}".repeat(50_001)] {
+            let s = status(JobError::FailedPrecondition(reason));
+            assert_eq!(s.code(), Code::FailedPrecondition);
+            assert!(
+                s.message().len() <= MAX_MESSAGE_BYTES,
+                "{}",
+                s.message().len()
+            );
+            assert!(s.message().len() > MAX_MESSAGE_BYTES - 8);
+            assert!(s.message().ends_with("..."));
+        }
+    }
 }
