@@ -1,6 +1,7 @@
 //! `dojo envs`: the environments with their spaces and parameters.
 
 use anyhow::Context;
+use dojo_envs::{BoxSpace, EnvSpec};
 
 /// Prints every registered environment, as a table or as JSON.
 pub fn run(json: bool) -> anyhow::Result<()> {
@@ -17,14 +18,7 @@ pub fn run(json: bool) -> anyhow::Result<()> {
             }));
             continue;
         }
-        println!(
-            "{}  obs {:?}  act {:?}  limit {:?}\n  {}",
-            entry.id,
-            spec.observation_space.shape,
-            spec.action_space.shape,
-            spec.max_episode_steps,
-            entry.summary
-        );
+        println!("{}  {}\n  {}", entry.id, describe(&spec), entry.summary);
         for p in entry.params {
             println!("    {:<20} {:<28} {}", p.name, p.kind.allowed(), p.doc);
         }
@@ -33,4 +27,45 @@ pub fn run(json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(())
+}
+
+/// The spaces and time limit in words: "observation 3 values, action 1 value, time limit 200
+/// steps".
+fn describe(spec: &EnvSpec) -> String {
+    let limit = match spec.max_episode_steps {
+        Some(n) => format!("time limit {n} steps"),
+        None => "no time limit".to_owned(),
+    };
+    format!(
+        "observation {}, action {}, {limit}",
+        values(&spec.observation_space),
+        values(&spec.action_space)
+    )
+}
+
+/// "3 values", "1 value", "2x4 values".
+fn values(space: &BoxSpace) -> String {
+    let dims: Vec<String> = space.shape.iter().map(usize::to_string).collect();
+    let unit = if space.dim() == 1 { "value" } else { "values" };
+    format!("{} {unit}", dims.join("x"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spaces_and_limits_read_as_words() {
+        let mut spec = dojo_envs::spec("Pendulum-v1", &dojo_envs::Params::new()).unwrap();
+        assert_eq!(
+            describe(&spec),
+            "observation 3 values, action 1 value, time limit 200 steps"
+        );
+        spec.max_episode_steps = None;
+        assert!(
+            describe(&spec).ends_with(", no time limit"),
+            "{}",
+            describe(&spec)
+        );
+    }
 }
