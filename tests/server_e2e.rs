@@ -478,7 +478,7 @@ async fn every_input_error_has_its_status_code() {
                 s.hyperparams.insert("batch_size".into(), num(-3.0));
             }),
             "spec.hyperparams.batch_size",
-            "expected",
+            "a whole number from 1 to 65536",
         ),
         (
             Box::new(|s| {
@@ -529,7 +529,11 @@ async fn every_input_error_has_its_status_code() {
         s.hyperparams
             .insert("net_arch".into(), list(&[64.0; 10_000]));
     });
-    assert_status(c.start_job(deep).await, invalid, "at most 16 hidden layers");
+    assert_status(
+        c.start_job(deep).await,
+        invalid,
+        "a list of 1 to 16 whole numbers",
+    );
     for id in ["job-+1", "job-01", "job-0", "job--1", "job-1 ", "job-٣"] {
         assert_status(
             c.get_job(pb::GetJobRequest { job_id: id.into() }).await,

@@ -192,6 +192,20 @@ pub fn default_hyperparams(algo: Algo) -> serde_json::Value {
     value.unwrap_or_default()
 }
 
+/// Checks that every name is a hyperparameter of `algo`. Resolving checks the same, but this
+/// needs no values, so an unknown name can be reported before a value that could not be read.
+pub fn check_hyperparameter_names<'n>(
+    algo: Algo,
+    names: impl IntoIterator<Item = &'n str>,
+) -> Result<(), LearnError> {
+    match algo {
+        Algo::Ddpg => hyper::check_names::<ddpg::DdpgConfig>(names),
+        Algo::Td3 => hyper::check_names::<td3::Td3Config>(names),
+        Algo::Sac => hyper::check_names::<sac::SacConfig>(names),
+        Algo::Ppo => hyper::check_names::<ppo::PpoConfig>(names),
+    }
+}
+
 /// The rl-baselines3-zoo preset of `algo` for `env_id` (empty where the zoo has none).
 pub fn preset(algo: Algo, env_id: &str) -> HyperParams {
     use hyper::Config;
@@ -233,7 +247,6 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
     let (config, buffer_bytes, model_bytes, update_flops) = match spec.algo {
         Algo::Ddpg => {
             let c: ddpg::DdpgConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            check_depth(spec.algo, &c.0.net_arch)?;
             let buffer = replay(c.0.buffer_size, c.0.n_sampled_goal);
             let model = td3::Td3::model_bytes(&c.0, d, a);
             let flops = td3::Td3::update_flops(&c.0, d, a);
@@ -241,7 +254,6 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         }
         Algo::Td3 => {
             let c: td3::Td3Config = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            check_depth(spec.algo, &c.net_arch)?;
             let buffer = replay(c.buffer_size, c.n_sampled_goal);
             let model = td3::Td3::model_bytes(&c, d, a);
             let flops = td3::Td3::update_flops(&c, d, a);
@@ -249,7 +261,6 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         }
         Algo::Sac => {
             let c: sac::SacConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            check_depth(spec.algo, &c.net_arch)?;
             let buffer = replay(c.buffer_size, c.n_sampled_goal);
             let model = sac::Sac::model_bytes(&c, d, a);
             let flops = sac::Sac::update_flops(&c, d, a);
@@ -258,7 +269,6 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         Algo::Ppo => {
             // On-policy: the memory is one rollout, not a replay buffer.
             let c: ppo::PpoConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            check_depth(spec.algo, &c.net_arch)?;
             let buffer = crate::buffer::RolloutBuffer::bytes_for(c.n_steps, c.n_envs, d, a);
             let model = ppo::Ppo::model_bytes(&c, d, a);
             let flops = ppo::Ppo::update_flops(&c, d, a);
@@ -270,21 +280,5 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         buffer_bytes,
         model_bytes,
         update_flops,
-    })
-}
-
-/// Refuses a `net_arch` deeper than [`policy::MAX_HIDDEN_LAYERS`].
-fn check_depth(algo: Algo, net_arch: &[usize]) -> Result<(), LearnError> {
-    if net_arch.len() <= policy::MAX_HIDDEN_LAYERS {
-        return Ok(());
-    }
-    Err(LearnError::InvalidHyperparameter {
-        algo: algo.name(),
-        name: "net_arch".to_owned(),
-        value: format!("a list of {} widths", net_arch.len()),
-        allowed: format!(
-            "at most {} hidden layers, each of 1 to 4096 units",
-            policy::MAX_HIDDEN_LAYERS
-        ),
     })
 }

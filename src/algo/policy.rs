@@ -27,6 +27,9 @@ pub fn sizes(input: usize, net_arch: &[usize], output: usize) -> Vec<usize> {
 /// build or to run one step.
 pub const MAX_HIDDEN_LAYERS: usize = 16;
 
+/// Widest hidden layer a network may have.
+pub const MAX_WIDTH: usize = 4096;
+
 /// Multiply-add FLOPs (two per multiply-add) of a forward pass of `rows` rows through a network
 /// of layer sizes `sizes`. Its backward pass costs about twice this (weight and input
 /// gradients), so a gradient step costs about three forward passes.
@@ -259,11 +262,15 @@ impl Policy {
         deterministic: bool,
         rng: &mut LearnRng,
     ) -> Result<Vec<f32>, super::LearnError> {
-        if observation.len() != self.obs_dim || !observation.iter().all(|x| x.is_finite()) {
+        if observation.len() != self.obs_dim {
             return Err(super::LearnError::Observation {
                 got: observation.len(),
                 expected: self.obs_dim,
             });
+        }
+        if let Some((index, &value)) = observation.iter().enumerate().find(|(_, x)| !x.is_finite())
+        {
+            return Err(super::LearnError::NonFiniteObservation { index, value });
         }
         let a = self.action_space.dim();
         let out = match &self.normalizer {

@@ -33,7 +33,7 @@ use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
 pub use spec::{
     DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
-    Validated, parse_id, public_id, validate,
+    Validated, check_names, parse_id, public_id, validate,
 };
 pub use store::Store;
 pub use stream::EventStream;
@@ -176,8 +176,8 @@ impl Manager {
             let existing = self.shared.job(id)?.record();
             if existing.spec != valid.spec {
                 return Err(JobError::AlreadyExists(format!(
-                    "request_id {} already created {} with a different spec",
-                    spec::quoted(key),
+                    "request_id {:?} already created {} with a different spec",
+                    dojo_envs::shorten(key),
                     public_id(id)
                 )));
             }
