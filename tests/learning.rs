@@ -126,7 +126,7 @@ fn sac_with_two_threads_computes_the_same_run() {
         while learner.total_steps() < 1500 {
             learner.step(&mut VecSink::default()).expect("step");
         }
-        algo::checkpoint::Checkpoint::from_bytes(&learner.save().expect("save")).expect("parse")
+        dojo::checkpoint::Checkpoint::from_bytes(&learner.save().expect("save")).expect("parse")
     };
     // Only the recorded configuration may differ: every weight, moment and counter is the same.
     assert_eq!(run(1).differences(&run(2)), ["config", "spec"]);

@@ -317,6 +317,6 @@ fn a_checkpoint_before_the_first_episode_restores() {
     let bytes = learner.save().expect("save");
     let restored = algo::restore(&bytes).expect("restore");
     assert_eq!(restored.total_steps(), 200);
-    let parse = |b: &[u8]| algo::checkpoint::Checkpoint::from_bytes(b).expect("parse");
+    let parse = |b: &[u8]| dojo::checkpoint::Checkpoint::from_bytes(b).expect("parse");
     assert!(parse(&restored.save().expect("save")) == parse(&bytes));
 }

@@ -61,9 +61,9 @@ pub enum LearnError {
         /// Environment step.
         step: u64,
     },
-    /// A checkpoint that cannot be read.
+    /// A checkpoint that cannot be read: malformed, corrupt, or not fitting the learner.
     #[error("bad checkpoint: {0}")]
-    Checkpoint(String),
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
     /// An observation of the wrong size or with non-finite values.
     #[error("observation has {got} values, expected {expected} finite values")]
     Observation {
@@ -72,4 +72,11 @@ pub enum LearnError {
         /// Values expected.
         expected: usize,
     },
+}
+
+impl LearnError {
+    /// A [`LearnError::Checkpoint`] for contents that parse but do not fit the learner.
+    pub fn bad_checkpoint(msg: impl Into<String>) -> Self {
+        Self::Checkpoint(crate::checkpoint::CheckpointError::Invalid(msg.into()))
+    }
 }

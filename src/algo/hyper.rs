@@ -91,7 +91,7 @@ pub fn resolve<C: Config>(env_id: &str, overrides: &HyperParams) -> Result<C, Le
         fields.insert(name, value);
     }
     let config: C = serde_json::from_value(Value::Object(fields))
-        .map_err(|e| LearnError::Checkpoint(format!("config does not deserialise: {e}")))?;
+        .map_err(|e| LearnError::bad_checkpoint(format!("config does not deserialise: {e}")))?;
     config.validate()?;
     Ok(config)
 }

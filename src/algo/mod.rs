@@ -13,7 +13,6 @@
 //! updates due after it), so the job runner can stop, checkpoint and report between units.
 //! Metrics go out through a [`MetricsSink`]; learners know nothing about jobs or gRPC.
 
-pub mod checkpoint;
 pub mod ddpg;
 mod error;
 pub mod hyper;
@@ -148,7 +147,7 @@ pub fn build(spec: LearnerSpec) -> Result<Box<dyn Learner>, LearnError> {
 
 /// Rebuilds a learner from [`Learner::save`] bytes, exactly where it was.
 pub fn restore(bytes: &[u8]) -> Result<Box<dyn Learner>, LearnError> {
-    let state = checkpoint::Checkpoint::from_bytes(bytes)?;
+    let state = crate::checkpoint::Checkpoint::from_bytes(bytes)?;
     let spec: LearnerSpec = state.meta("spec")?;
     Ok(match spec.algo {
         Algo::Ddpg | Algo::Td3 => Box::new(td3::Td3::restore(spec, &state)?),

@@ -15,12 +15,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::buffer::{GoalStrategy, Her, ReplayBatch, ReplayBuffer};
 
-use super::checkpoint::{Checkpoint, CheckpointWriter};
 use super::metrics::{EpisodeMetrics, EvalMetrics};
 use super::noise::LearnRng;
 use super::normalize::ObsNormalizer;
 use super::policy::{Policy, PolicyHead, unscale_action};
 use super::{LearnError, LearnerSpec};
+use crate::checkpoint::{Checkpoint, CheckpointWriter};
 use crate::nn::Mlp;
 
 /// The training-loop settings every off-policy algorithm has (SB3 names).
@@ -395,8 +395,8 @@ impl Collector {
         self.obs.copy_from_slice(obs);
         let a = self.act_dim();
         if !self.episode_actions.len().is_multiple_of(a) {
-            return Err(LearnError::Checkpoint(
-                "episode action log is not whole actions".into(),
+            return Err(LearnError::bad_checkpoint(
+                "episode action log is not whole actions",
             ));
         }
         for action in self.episode_actions.chunks(a) {
@@ -404,8 +404,8 @@ impl Collector {
             self.obs.copy_from_slice(step.observation);
         }
         if self.obs != saved_obs {
-            return Err(LearnError::Checkpoint(
-                "replaying the episode did not reproduce the saved observation".into(),
+            return Err(LearnError::bad_checkpoint(
+                "replaying the episode did not reproduce the saved observation",
             ));
         }
         match &self.normalizer {

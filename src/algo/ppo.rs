@@ -38,13 +38,13 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::{RolloutBatch, RolloutBuffer, RolloutStep};
 use crate::nn::{Activation, Adam, AdamConfig, Init, Mlp, MlpCache, NnError, clip_grad_norm_many};
 
-use super::checkpoint::{Checkpoint, CheckpointWriter};
 use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_schedule};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::{LearnRng, standard_normal};
 use super::off_policy::{self, finite};
 use super::policy::{Policy, PolicyHead, sizes, trained_bytes, unscale_action};
 use super::{LearnError, Learner, LearnerSpec};
+use crate::checkpoint::{Checkpoint, CheckpointWriter};
 
 // --- configuration ---------------------------------------------------------------------------
 
@@ -812,7 +812,7 @@ impl Ppo {
             (&learner.value_opt, learner.value.num_params()),
         ] {
             if opt.num_params() != n {
-                return Err(LearnError::Checkpoint(format!(
+                return Err(LearnError::bad_checkpoint(format!(
                     "optimiser state for {} parameters, the network has {n}",
                     opt.num_params()
                 )));
@@ -1104,7 +1104,7 @@ impl Learner for Ppo {
         w.meta("rng", &self.rng)?;
         w.meta("progress", &self.progress)?;
         w.meta("env_state", &hex_encode(&self.env.save_state()?))?;
-        w.into_bytes()
+        Ok(w.into_bytes()?)
     }
 }
 
@@ -1121,7 +1121,7 @@ fn hex_encode(bytes: &[u8]) -> String {
 
 /// The inverse of [`hex_encode`]; malformed text is a checkpoint error.
 fn hex_decode(text: &str) -> Result<Vec<u8>, LearnError> {
-    let bad = || LearnError::Checkpoint("env_state is not hex".into());
+    let bad = || LearnError::bad_checkpoint("env_state is not hex");
     if !text.len().is_multiple_of(2) {
         return Err(bad());
     }

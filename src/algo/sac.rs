@@ -17,7 +17,6 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
-use super::checkpoint::{Checkpoint, CheckpointWriter};
 use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_schedule};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
@@ -28,6 +27,7 @@ use super::policy::{
 };
 use super::td3::critic_mse_backward;
 use super::{LearnError, Learner, LearnerSpec};
+use crate::checkpoint::{Checkpoint, CheckpointWriter};
 
 /// The entropy coefficient: tuned (`"auto"`, or `"auto_<initial>"`) or fixed (a number).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -889,7 +889,7 @@ impl Learner for Sac {
         w.meta("ent_coef_opt", &self.ent_coef_opt)?;
         w.meta("log_ent_coef", &self.log_ent_coef)?;
         self.collector.save(&mut w)?;
-        w.into_bytes()
+        Ok(w.into_bytes()?)
     }
 }
 

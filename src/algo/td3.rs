@@ -15,7 +15,6 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
-use super::checkpoint::{Checkpoint, CheckpointWriter};
 use super::hyper::{self, Config, HyperParams, Schedule, check_range, check_schedule};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::{ActionNoise, LearnRng, NoiseType, standard_normal};
@@ -24,6 +23,7 @@ use super::policy::{
     Policy, PolicyHead, concat_rows, deterministic_actor, q_network, sizes, trained_bytes,
 };
 use super::{LearnError, Learner, LearnerSpec};
+use crate::checkpoint::{Checkpoint, CheckpointWriter};
 
 /// TD3 hyperparameters, named and defaulted as Stable-Baselines3's `TD3`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -563,6 +563,6 @@ impl Learner for Td3 {
         w.meta("noise", &self.noise)?;
         w.meta("n_updates", &self.n_updates)?;
         self.collector.save(&mut w)?;
-        w.into_bytes()
+        Ok(w.into_bytes()?)
     }
 }

@@ -14,8 +14,7 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use super::replay::{ReplayBatch, ReplayBuffer};
-use crate::algo::LearnError;
-use crate::algo::checkpoint::{Checkpoint, CheckpointWriter};
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter};
 
 /// Where relabeled goals come from (SB3's `goal_selection_strategy`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -146,7 +145,7 @@ impl Her {
     }
 
     /// Writes the episode index under `prefix`.
-    pub fn save(&self, prefix: &str, w: &mut CheckpointWriter) -> Result<(), LearnError> {
+    pub fn save(&self, prefix: &str, w: &mut CheckpointWriter) -> Result<(), CheckpointError> {
         w.u32s(&format!("{prefix}.episode_start"), &self.episode_start);
         w.u32s(&format!("{prefix}.episode_len"), &self.episode_len);
         w.meta(&format!("{prefix}.current_start"), &self.current_start)?;
@@ -154,11 +153,11 @@ impl Her {
     }
 
     /// Restores what [`Her::save`] wrote.
-    pub fn load(&mut self, prefix: &str, c: &Checkpoint) -> Result<(), LearnError> {
+    pub fn load(&mut self, prefix: &str, c: &Checkpoint) -> Result<(), CheckpointError> {
         let start = c.u32s(&format!("{prefix}.episode_start"))?;
         let len = c.u32s(&format!("{prefix}.episode_len"))?;
         if start.len() != self.capacity() || len.len() != self.capacity() {
-            return Err(LearnError::Checkpoint(format!(
+            return Err(CheckpointError::Invalid(format!(
                 "{prefix}: episode index of the wrong size"
             )));
         }

@@ -9,8 +9,7 @@
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::algo::LearnError;
-use crate::algo::checkpoint::{Checkpoint, CheckpointWriter};
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter};
 
 /// A sampled minibatch, row-major `[batch, dim]`, reused between samples.
 #[derive(Debug, Clone, Default)]
@@ -185,13 +184,13 @@ impl ReplayBuffer {
         header: &ReplayHeader,
         prefix: &str,
         c: &Checkpoint,
-    ) -> Result<(), LearnError> {
+    ) -> Result<(), CheckpointError> {
         let mine = self.header();
         if (header.capacity, header.obs_dim, header.act_dim)
             != (mine.capacity, mine.obs_dim, mine.act_dim)
             || header.pos >= header.capacity
         {
-            return Err(LearnError::Checkpoint(format!(
+            return Err(CheckpointError::Invalid(format!(
                 "replay buffer shape {header:?} does not fit {mine:?}"
             )));
         }
@@ -216,7 +215,7 @@ impl ReplayBuffer {
         ] {
             let flags = c.flags(&format!("{prefix}.{name}"))?;
             if flags.len() != n {
-                return Err(LearnError::Checkpoint(format!(
+                return Err(CheckpointError::Invalid(format!(
                     "{prefix}.{name} has {} rows, expected {n}",
                     flags.len()
                 )));

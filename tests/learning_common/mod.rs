@@ -1,8 +1,8 @@
 //! The exact-resume check shared by the off-policy and PPO learning tests.
 #![allow(dead_code)] // each test binary uses part of it
 
-use dojo::algo::checkpoint::Checkpoint;
 use dojo::algo::{self, LearnerSpec, VecSink};
+use dojo::checkpoint::Checkpoint;
 
 /// Trains `spec` until `n` steps, saves, restores and trains until `n + m`; asserts that every
 /// tensor and every piece of state equals a run of `n + m` steps straight through, and that the

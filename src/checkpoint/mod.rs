@@ -4,6 +4,11 @@
 //!
 //! safetensors is readable from Python (`safetensors.numpy.load_file`) and needs no custom
 //! parser; JSON keeps the small state inspectable with a text editor.
+//!
+//! The format sits below both `algo` and `buffer` (the learners and their replay buffers write
+//! into it) and knows neither.
+
+mod error;
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -11,7 +16,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use super::LearnError;
+pub use error::CheckpointError;
 
 /// The metadata entry naming how network weights are laid out in the parameter tensors.
 const WEIGHT_LAYOUT_KEY: &str = "weight_layout";
@@ -21,9 +26,8 @@ const WEIGHT_LAYOUT_KEY: &str = "weight_layout";
 /// are refused.
 const WEIGHT_LAYOUT: &str = "panels32";
 
-fn bad(msg: impl Into<String>) -> LearnError {
-    LearnError::Checkpoint(msg.into())
-}
+/// Metadata names the format writes itself.
+const RESERVED: [&str; 1] = [WEIGHT_LAYOUT_KEY];
 
 /// Collects tensors and metadata, then writes them as safetensors bytes.
 #[derive(Default)]
@@ -60,14 +64,24 @@ impl CheckpointWriter {
     }
 
     /// Adds a JSON metadata entry.
-    pub fn meta<T: Serialize + ?Sized>(&mut self, name: &str, value: &T) -> Result<(), LearnError> {
-        let json = serde_json::to_string(value).map_err(|e| bad(format!("{name}: {e}")))?;
+    pub fn meta<T: Serialize + ?Sized>(
+        &mut self,
+        name: &str,
+        value: &T,
+    ) -> Result<(), CheckpointError> {
+        if RESERVED.contains(&name) {
+            return Err(CheckpointError::Reserved(name.to_owned()));
+        }
+        let json = serde_json::to_string(value).map_err(|source| CheckpointError::Json {
+            name: name.to_owned(),
+            source,
+        })?;
         self.meta.insert(name.to_owned(), json);
         Ok(())
     }
 
     /// The safetensors bytes.
-    pub fn into_bytes(mut self) -> Result<Vec<u8>, LearnError> {
+    pub fn into_bytes(mut self) -> Result<Vec<u8>, CheckpointError> {
         self.meta
             .insert(WEIGHT_LAYOUT_KEY.to_owned(), WEIGHT_LAYOUT.to_owned());
         let views = self
@@ -76,9 +90,8 @@ impl CheckpointWriter {
             .map(|(name, (dtype, bytes, len))| {
                 TensorView::new(*dtype, vec![*len], bytes).map(|v| (name.clone(), v))
             })
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| bad(e.to_string()))?;
-        safetensors::serialize(views, Some(self.meta)).map_err(|e| bad(e.to_string()))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(safetensors::serialize(views, Some(self.meta))?)
     }
 }
 
@@ -91,22 +104,21 @@ pub struct Checkpoint {
 
 impl Checkpoint {
     /// Parses safetensors bytes; any malformation is an error, never a panic.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self, LearnError> {
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| bad(e.to_string()))?;
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
+        let (_, header) = SafeTensors::read_metadata(bytes)?;
         let meta = header.metadata().clone().unwrap_or_default();
         match meta.get(WEIGHT_LAYOUT_KEY).map(String::as_str) {
             Some(WEIGHT_LAYOUT) => {}
             found => {
-                return Err(bad(format!(
-                    "weights are laid out as {}, this dojo reads {WEIGHT_LAYOUT:?}; \
-                     the checkpoint was written by an older dojo and cannot be resumed",
-                    found.map_or("row-major (no weight_layout entry)".to_owned(), |f| {
+                return Err(CheckpointError::WeightLayout {
+                    found: found.map_or("row-major (no weight_layout entry)".to_owned(), |f| {
                         format!("{f:?}")
-                    })
-                )));
+                    }),
+                    expected: WEIGHT_LAYOUT,
+                });
             }
         }
-        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(e.to_string()))?;
+        let st = SafeTensors::deserialize(bytes)?;
         let tensors = st
             .tensors()
             .into_iter()
@@ -137,65 +149,88 @@ impl Checkpoint {
     }
 
     /// A JSON metadata entry.
-    pub fn meta<T: DeserializeOwned>(&self, name: &str) -> Result<T, LearnError> {
+    pub fn meta<T: DeserializeOwned>(&self, name: &str) -> Result<T, CheckpointError> {
         let json = self
             .meta
             .get(name)
-            .ok_or_else(|| bad(format!("missing {name}")))?;
-        serde_json::from_str(json).map_err(|e| bad(format!("{name}: {e}")))
+            .ok_or_else(|| CheckpointError::Missing {
+                what: "entry",
+                name: name.to_owned(),
+            })?;
+        serde_json::from_str(json).map_err(|source| CheckpointError::Json {
+            name: name.to_owned(),
+            source,
+        })
     }
 
-    /// A 1-D f32 tensor.
-    pub fn f32(&self, name: &str) -> Result<Vec<f32>, LearnError> {
+    /// The bytes of tensor `name`, which must be of element type `expected`.
+    fn data(&self, name: &str, expected: Dtype) -> Result<&[u8], CheckpointError> {
         match self.tensors.get(name) {
-            Some((Dtype::F32, bytes)) => Ok(bytes
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect()),
-            Some((dtype, _)) => Err(bad(format!("{name} is {dtype:?}, expected F32"))),
-            None => Err(bad(format!("missing tensor {name}"))),
+            Some((dtype, bytes)) if *dtype == expected => Ok(bytes),
+            Some((dtype, _)) => Err(CheckpointError::Dtype {
+                name: name.to_owned(),
+                found: *dtype,
+                expected,
+            }),
+            None => Err(CheckpointError::Missing {
+                what: "tensor",
+                name: name.to_owned(),
+            }),
         }
     }
 
+    /// A 1-D f32 tensor.
+    pub fn f32(&self, name: &str) -> Result<Vec<f32>, CheckpointError> {
+        Ok(self
+            .data(name, Dtype::F32)?
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect())
+    }
+
     /// A 1-D f32 tensor copied into `out`, which must have the same length.
-    pub fn f32_into(&self, name: &str, out: &mut [f32]) -> Result<(), LearnError> {
+    pub fn f32_into(&self, name: &str, out: &mut [f32]) -> Result<(), CheckpointError> {
         let values = self.f32(name)?;
         if values.len() != out.len() {
-            return Err(bad(format!(
-                "{name} has {} values, expected {}",
-                values.len(),
-                out.len()
-            )));
+            return Err(CheckpointError::Length {
+                name: name.to_owned(),
+                found: values.len(),
+                expected: out.len(),
+            });
         }
         out.copy_from_slice(&values);
         Ok(())
     }
 
     /// A 1-D u32 tensor.
-    pub fn u32s(&self, name: &str) -> Result<Vec<u32>, LearnError> {
-        match self.tensors.get(name) {
-            Some((Dtype::U32, bytes)) => Ok(bytes
-                .chunks_exact(4)
-                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect()),
-            Some((dtype, _)) => Err(bad(format!("{name} is {dtype:?}, expected U32"))),
-            None => Err(bad(format!("missing tensor {name}"))),
-        }
+    pub fn u32s(&self, name: &str) -> Result<Vec<u32>, CheckpointError> {
+        Ok(self
+            .data(name, Dtype::U32)?
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect())
     }
 
     /// A 1-D flag tensor.
-    pub fn flags(&self, name: &str) -> Result<Vec<bool>, LearnError> {
-        match self.tensors.get(name) {
-            Some((Dtype::U8, bytes)) => Ok(bytes.iter().map(|&b| b != 0).collect()),
-            Some((dtype, _)) => Err(bad(format!("{name} is {dtype:?}, expected U8"))),
-            None => Err(bad(format!("missing tensor {name}"))),
-        }
+    pub fn flags(&self, name: &str) -> Result<Vec<bool>, CheckpointError> {
+        Ok(self
+            .data(name, Dtype::U8)?
+            .iter()
+            .map(|&b| b != 0)
+            .collect())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reserved_metadata_names_are_refused() {
+        let mut w = CheckpointWriter::new();
+        let err = w.meta(WEIGHT_LAYOUT_KEY, "0").expect_err("reserved");
+        assert!(matches!(err, CheckpointError::Reserved(_)), "{err}");
+    }
 
     #[test]
     fn checkpoints_name_their_weight_layout_and_older_ones_are_refused() {
