@@ -3,12 +3,16 @@
 use safetensors::Dtype;
 use thiserror::Error;
 
-/// What can go wrong writing or reading a checkpoint.
+/// What can go wrong writing or reading a checkpoint (or another file sealed with a checksum).
 #[derive(Debug, Error)]
 pub enum CheckpointError {
     /// The bytes are not a safetensors file (truncated, malformed header or offsets).
     #[error("not a readable safetensors file: {0}")]
     Format(#[from] safetensors::SafeTensorError),
+    /// The checksum recorded in the file does not match its contents, or the entries that
+    /// hold it are damaged: the file changed after it was written.
+    #[error("the file is corrupt: {0}")]
+    Corrupt(String),
     /// The weights are in a layout this build does not read.
     #[error(
         "weights are laid out as {found}, this dojo reads {expected:?}; \

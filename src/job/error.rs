@@ -36,6 +36,14 @@ pub enum JobError {
     /// The learner failed (diverged, bad checkpoint, ...).
     #[error(transparent)]
     Learn(#[from] crate::algo::LearnError),
+    /// A job's checkpoint file could not be restored (corrupt, malformed, from an older dojo).
+    #[error("{path}: {source}")]
+    Restore {
+        /// The checkpoint file.
+        path: String,
+        /// Why the learner could not be rebuilt from it.
+        source: crate::algo::LearnError,
+    },
     /// The server is shutting down; the stream can be resumed (with its last sequence
     /// number) once it is back.
     #[error("the server is shutting down; resume with after_sequence = {last_sequence}")]

@@ -92,7 +92,10 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
     };
     let mut learner: Box<dyn Learner> = match std::fs::read(&ckpt) {
         Ok(bytes) => {
-            let learner = algo::restore(&bytes)?;
+            let learner = algo::restore(&bytes).map_err(|source| JobError::Restore {
+                path: ckpt.display().to_string(),
+                source,
+            })?;
             running(format!(
                 "resumed from checkpoint at step {}",
                 learner.total_steps()

@@ -75,6 +75,7 @@ pub fn status(e: JobError) -> Status {
         JobError::Store(_)
         | JobError::Io { .. }
         | JobError::Learn(_)
+        | JobError::Restore { .. }
         | JobError::Corrupt(_)
         | JobError::Internal(_) => Status::internal(e.to_string()),
     }
