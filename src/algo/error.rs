@@ -69,9 +69,9 @@ pub enum LearnError {
     /// learner is partway through it and must be dropped (an evaluation leaves it untouched).
     #[error("interrupted: the unit in progress was abandoned")]
     Interrupted,
-    /// A checkpoint that cannot be read.
+    /// A checkpoint that cannot be read: malformed, corrupt, or not fitting the learner.
     #[error("bad checkpoint: {0}")]
-    Checkpoint(String),
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
     /// An observation of the wrong size.
     #[error("observation has {got} values; the observation space has {expected}")]
     Observation {
@@ -88,4 +88,11 @@ pub enum LearnError {
         /// The value.
         value: f32,
     },
+}
+
+impl LearnError {
+    /// A [`LearnError::Checkpoint`] for contents that parse but do not fit the learner.
+    pub fn bad_checkpoint(msg: impl Into<String>) -> Self {
+        Self::Checkpoint(crate::checkpoint::CheckpointError::Invalid(msg.into()))
+    }
 }

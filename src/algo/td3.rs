@@ -15,7 +15,6 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
-use super::checkpoint::{Checkpoint, CheckpointWriter};
 use super::hyper::{self, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::{ActionNoise, LearnRng, NoiseType, standard_normal};
@@ -25,6 +24,7 @@ use super::policy::{
     forward_flops, q_network, sizes, trained_bytes,
 };
 use super::{Interrupt, LearnError, Learner, LearnerSpec};
+use crate::checkpoint::{Checkpoint, CheckpointWriter};
 
 /// TD3 hyperparameters, named and defaulted as Stable-Baselines3's `TD3`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -584,6 +584,6 @@ impl Learner for Td3 {
         w.meta("noise", &self.noise)?;
         w.meta("n_updates", &self.n_updates)?;
         self.collector.save(&mut w)?;
-        w.into_bytes()
+        Ok(w.into_bytes()?)
     }
 }

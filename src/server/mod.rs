@@ -84,6 +84,7 @@ pub fn status(e: JobError) -> Status {
         | JobError::Unrecorded(_)
         | JobError::Io { .. }
         | JobError::Learn(_)
+        | JobError::Restore { .. }
         | JobError::Corrupt(_)
         | JobError::Internal(_) => Code::Internal,
     };
