@@ -116,6 +116,7 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
     let record = job.record();
     let spec = record.spec.clone();
     let ckpt = checkpoint_path(store, job.id);
+    super::store::remove_leftovers(&store.job_dir(job.id));
     // RUNNING is recorded as soon as the job has its thread (before a fresh learner is built),
     // so a job is PENDING only while it waits for a slot.
     let running = |how: String| {

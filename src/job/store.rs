@@ -291,6 +291,23 @@ fn insert_event(conn: &Connection, id: u64, event: &Event) -> Result<(), JobErro
     Ok(())
 }
 
+/// Removes the temporary files [`write_atomic`] leaves in `dir` when the process dies during a
+/// write: they are never read, and on a full disk their space is what others need.
+pub fn remove_leftovers(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        if path.extension().is_some_and(|e| e == TMP_EXTENSION) {
+            let _ = fs::remove_file(path);
+        }
+    }
+}
+
+/// The extension of [`write_atomic`]'s temporary files.
+const TMP_EXTENSION: &str = "tmp";
+
 /// Writes `bytes` to `path` atomically: a temporary file beside it, fsync, rename, fsync of
 /// the directory. A crash leaves either the old file or the new one, never a torn one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
@@ -298,7 +315,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
         .parent()
         .ok_or_else(|| JobError::Corrupt(format!("{} has no parent", path.display())))?;
     fs::create_dir_all(dir).map_err(|e| JobError::io(dir, e))?;
-    let tmp = path.with_extension("tmp");
+    let tmp = path.with_extension(TMP_EXTENSION);
     let written = fs::File::create(&tmp)
         .and_then(|mut f| {
             f.write_all(bytes)?;
