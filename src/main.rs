@@ -31,11 +31,33 @@ enum Command {
     },
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+fn main() -> std::process::ExitCode {
+    let run = match Cli::parse().command {
         Command::Envs { json } => cli::envs::run(json),
         Command::Serve(args) => cli::serve::run(args),
         Command::Train(args) => cli::train::run(args),
         Command::Bench { what } => cli::bench::run(what),
+    };
+    match run {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        // The error and its causes on one line, never a backtrace (which anyhow's Debug adds
+        // when RUST_BACKTRACE is set): these are a user's problems, not dojo's bugs.
+        Err(e) => {
+            eprintln!("dojo: {}", one_line(&e));
+            std::process::ExitCode::FAILURE
+        }
     }
+}
+
+/// The error and those of its causes its message does not already quote, joined by ": ".
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = e.to_string();
+    for cause in e.chain().skip(1) {
+        let cause = cause.to_string();
+        if !line.contains(&cause) {
+            line.push_str(": ");
+            line.push_str(&cause);
+        }
+    }
+    line
 }

@@ -114,7 +114,9 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
                 args.data_dir.display()
             );
         };
-        serve(config, listener, ready, shutdown_signal()).await?;
+        serve(config, listener, ready, shutdown_signal())
+            .await
+            .with_context(|| format!("serving with data in {}", args.data_dir.display()))?;
         eprintln!("dojo: stopped");
         anyhow::Ok(())
     })

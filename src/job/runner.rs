@@ -134,6 +134,10 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
             },
         )
     };
+    // Checked again, also before a restore: a job accepted by an older dojo with a spec the
+    // current limits refuse (a network no stop could interrupt) ends FAILED with the reason
+    // instead of taking its slot at every start.
+    let valid = validate(&spec)?;
     let mut learner: Box<dyn Learner> = match std::fs::read(&ckpt) {
         Ok(bytes) => {
             let learner = algo::restore(&bytes).map_err(|source| JobError::Restore {
@@ -152,7 +156,7 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
             } else {
                 "started".to_owned()
             })?;
-            algo::build(validate(&spec)?.learner)?
+            algo::build(valid.learner)?
         }
         Err(e) => return Err(JobError::io(&ckpt, e)),
     };
