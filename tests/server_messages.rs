@@ -10,7 +10,6 @@ use dojo::server::pb;
 use prost_types::{Struct, Value, value::Kind};
 use server_common::*;
 use tonic::Code;
-use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
 use tonic::codegen::http::uri::PathAndQuery;
 use tonic::transport::Channel;
 
@@ -187,49 +186,6 @@ async fn messages_quote_at_most_200_characters_of_a_value() {
     };
     failures.push(check(c.export_policy(export).await, "job_id", "xxx..."));
     assert_none(failures);
-}
-
-/// Raw request bytes in, raw reply bytes out: a client that can send what no generated
-/// client would.
-#[derive(Clone, Copy, Default)]
-struct RawCodec;
-
-impl Codec for RawCodec {
-    type Encode = Vec<u8>;
-    type Decode = Vec<u8>;
-    type Encoder = RawCodec;
-    type Decoder = RawCodec;
-
-    fn encoder(&mut self) -> Self::Encoder {
-        RawCodec
-    }
-
-    fn decoder(&mut self) -> Self::Decoder {
-        RawCodec
-    }
-}
-
-impl Encoder for RawCodec {
-    type Item = Vec<u8>;
-    type Error = tonic::Status;
-
-    fn encode(&mut self, item: Vec<u8>, buf: &mut EncodeBuf<'_>) -> Result<(), tonic::Status> {
-        use prost::bytes::BufMut;
-        buf.put_slice(&item);
-        Ok(())
-    }
-}
-
-impl Decoder for RawCodec {
-    type Item = Vec<u8>;
-    type Error = tonic::Status;
-
-    fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
-        use prost::bytes::Buf;
-        let mut out = vec![0; buf.remaining()];
-        buf.copy_to_slice(&mut out);
-        Ok(Some(out))
-    }
 }
 
 fn hex(text: &str) -> Vec<u8> {
