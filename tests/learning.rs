@@ -132,6 +132,30 @@ fn sac_with_two_threads_computes_the_same_run() {
     assert_eq!(run(1).differences(&run(2)), ["config", "spec"]);
 }
 
+/// The optimiser moments are tensors, not JSON in the header: the header of a large network's
+/// checkpoint stays small (safetensors refuses headers over 100 MB, which a 2048x2048 SAC
+/// once reached, failing every checkpoint of its job).
+#[test]
+fn checkpoint_headers_do_not_grow_with_the_networks() {
+    for algo in [Algo::Sac, Algo::Td3, Algo::Ppo] {
+        let mut spec = small(algo, 100, 0, &[("net_arch", json!([512, 512]))]);
+        if algo == Algo::Ppo {
+            spec.hyperparams.retain(|k, _| k == "net_arch");
+        }
+        let learner = algo::build(spec).expect("build");
+        let bytes = learner.save().expect("save");
+        let header = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+        assert!(header < 64 << 10, "{algo}: a {header}-byte header");
+        let again = algo::restore(&bytes)
+            .expect("restore")
+            .save()
+            .expect("save");
+        let read = |b: &[u8]| dojo::checkpoint::Checkpoint::from_bytes(b).expect("parse");
+        let differences = read(&again).differences(&read(&bytes));
+        assert!(differences.is_empty(), "{algo}: {differences:?}");
+    }
+}
+
 #[test]
 fn a_checkpoint_before_the_first_episode_restores() {
     for algo in [Algo::Sac, Algo::Td3] {

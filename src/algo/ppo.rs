@@ -804,9 +804,9 @@ impl Ppo {
         c.f32_into("policy.params", &mut learner.policy.params_mut())?;
         c.f32_into("log_std", &mut learner.log_std)?;
         c.f32_into("value.params", &mut learner.value.params_mut())?;
-        learner.policy_opt = c.meta("policy_opt")?;
-        learner.log_std_opt = c.meta("log_std_opt")?;
-        learner.value_opt = c.meta("value_opt")?;
+        learner.policy_opt = Adam::load(c, "policy_opt")?;
+        learner.log_std_opt = Adam::load(c, "log_std_opt")?;
+        learner.value_opt = Adam::load(c, "value_opt")?;
         for (opt, n) in [
             (&learner.policy_opt, learner.policy.num_params()),
             (&learner.log_std_opt, learner.log_std.len()),
@@ -1109,9 +1109,9 @@ impl Learner for Ppo {
         w.f32("policy.params", self.policy.params());
         w.f32("log_std", &self.log_std);
         w.f32("value.params", self.value.params());
-        w.meta("policy_opt", &self.policy_opt)?;
-        w.meta("log_std_opt", &self.log_std_opt)?;
-        w.meta("value_opt", &self.value_opt)?;
+        self.policy_opt.save(&mut w, "policy_opt")?;
+        self.log_std_opt.save(&mut w, "log_std_opt")?;
+        self.value_opt.save(&mut w, "value_opt")?;
         w.meta("rng", &self.rng)?;
         w.meta("progress", &self.progress)?;
         w.meta("env_state", &hex_encode(&self.env.save_state()?))?;

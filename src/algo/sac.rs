@@ -630,11 +630,14 @@ impl Sac {
         if let Some([v, vt]) = &mut learner.value {
             c.f32_into("value.params", &mut v.params_mut())?;
             c.f32_into("value_target.params", &mut vt.params_mut())?;
-            learner.value_opt = Some(c.meta("value_opt")?);
+            learner.value_opt = Some(Adam::load(c, "value_opt")?);
         }
-        learner.actor_opt = c.meta("actor_opt")?;
-        learner.critic_opts = c.meta("critic_opts")?;
-        learner.ent_coef_opt = c.meta("ent_coef_opt")?;
+        learner.actor_opt = Adam::load(c, "actor_opt")?;
+        let [q1, q2]: [Adam; 2] = Adam::load_all(c, "critic_opts", 2)?
+            .try_into()
+            .map_err(|_| LearnError::bad_checkpoint("critic_opts: expected 2 states"))?;
+        learner.critic_opts = [q1, q2];
+        learner.ent_coef_opt = Adam::load(c, "ent_coef_opt")?;
         learner.log_ent_coef = c.meta("log_ent_coef")?;
         learner.collector.restore(c)?;
         Ok(learner)
@@ -908,11 +911,11 @@ impl Learner for Sac {
         if let (Some([v, vt]), Some(opt)) = (&self.value, &self.value_opt) {
             w.f32("value.params", v.params());
             w.f32("value_target.params", vt.params());
-            w.meta("value_opt", opt)?;
+            opt.save(&mut w, "value_opt")?;
         }
-        w.meta("actor_opt", &self.actor_opt)?;
-        w.meta("critic_opts", &self.critic_opts)?;
-        w.meta("ent_coef_opt", &self.ent_coef_opt)?;
+        self.actor_opt.save(&mut w, "actor_opt")?;
+        Adam::save_all(&self.critic_opts, &mut w, "critic_opts")?;
+        self.ent_coef_opt.save(&mut w, "ent_coef_opt")?;
         w.meta("log_ent_coef", &self.log_ent_coef)?;
         self.collector.save(&mut w)?;
         Ok(w.into_bytes()?)

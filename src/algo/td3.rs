@@ -418,8 +418,8 @@ impl Td3 {
             c.f32_into(&format!("{name}.params"), &mut critic.params_mut())?;
             c.f32_into(&format!("{target_name}.params"), &mut target.params_mut())?;
         }
-        learner.actor_opt = c.meta("actor_opt")?;
-        learner.critic_opts = c.meta("critic_opts")?;
+        learner.actor_opt = Adam::load(c, "actor_opt")?;
+        learner.critic_opts = Adam::load_all(c, "critic_opts", learner.critics.len())?;
         learner.noise = c.meta("noise")?;
         learner.n_updates = c.meta("n_updates")?;
         learner.collector.restore(c)?;
@@ -579,8 +579,8 @@ impl Learner for Td3 {
             w.f32(&format!("{name}.params"), c.params());
             w.f32(&format!("{target_name}.params"), t.params());
         }
-        w.meta("actor_opt", &self.actor_opt)?;
-        w.meta("critic_opts", &self.critic_opts)?;
+        self.actor_opt.save(&mut w, "actor_opt")?;
+        Adam::save_all(&self.critic_opts, &mut w, "critic_opts")?;
         w.meta("noise", &self.noise)?;
         w.meta("n_updates", &self.n_updates)?;
         self.collector.save(&mut w)?;

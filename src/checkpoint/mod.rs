@@ -230,6 +230,11 @@ impl Checkpoint {
         }
     }
 
+    /// Whether the checkpoint holds a tensor called `name`.
+    pub fn has_tensor(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
     /// A 1-D f32 tensor.
     pub fn f32(&self, name: &str) -> Result<Vec<f32>, CheckpointError> {
         Ok(self

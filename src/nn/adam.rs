@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::NnError;
 use super::mlp::Mlp;
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter};
 
 /// Adam's hyperparameters; defaults are PyTorch's, with SB3's learning rate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,6 +56,13 @@ struct AdamState {
     step: u64,
 }
 
+/// What a checkpoint keeps of an Adam state as metadata; its moments are tensors beside it.
+#[derive(Serialize, Deserialize)]
+struct AdamMeta {
+    config: AdamConfig,
+    step: u64,
+}
+
 impl TryFrom<AdamState> for Adam {
     type Error = NnError;
 
@@ -83,6 +91,63 @@ impl Adam {
             exp_avg_sq,
             step,
         })
+    }
+
+    /// Writes this state into a checkpoint as `name`: the moments as tensors (`name.exp_avg`,
+    /// `name.exp_avg_sq`), the configuration and step count as the metadata entry `name`.
+    /// Kept out of the metadata, the moments of a large network do not overflow the
+    /// safetensors header (100 MB) and cost no JSON.
+    pub fn save(&self, w: &mut CheckpointWriter, name: &str) -> Result<(), CheckpointError> {
+        w.f32(&format!("{name}.exp_avg"), &self.exp_avg);
+        w.f32(&format!("{name}.exp_avg_sq"), &self.exp_avg_sq);
+        let meta = AdamMeta {
+            config: self.config,
+            step: self.step,
+        };
+        w.meta(name, &meta)
+    }
+
+    /// Reads a state [`Adam::save`] wrote as `name`, or one an older dojo kept whole (moments
+    /// included) in the metadata entry `name`.
+    pub fn load(c: &Checkpoint, name: &str) -> Result<Adam, CheckpointError> {
+        let exp_avg = format!("{name}.exp_avg");
+        if !c.has_tensor(&exp_avg) {
+            return c.meta(name);
+        }
+        let meta: AdamMeta = c.meta(name)?;
+        let exp_avg_sq = c.f32(&format!("{name}.exp_avg_sq"))?;
+        Adam::from_state(meta.config, c.f32(&exp_avg)?, exp_avg_sq, meta.step)
+            .map_err(|e| CheckpointError::Invalid(format!("{name}: {e}")))
+    }
+
+    /// [`Adam::save`] for several states, as `name.0`, `name.1`, ...
+    pub fn save_all(
+        states: &[Adam],
+        w: &mut CheckpointWriter,
+        name: &str,
+    ) -> Result<(), CheckpointError> {
+        states
+            .iter()
+            .enumerate()
+            .try_for_each(|(i, s)| s.save(w, &format!("{name}.{i}")))
+    }
+
+    /// Reads `n` states [`Adam::save_all`] wrote as `name`, or an older dojo's list of them in
+    /// the metadata entry `name`.
+    pub fn load_all(c: &Checkpoint, name: &str, n: usize) -> Result<Vec<Adam>, CheckpointError> {
+        if !c.has_tensor(&format!("{name}.0.exp_avg")) {
+            let states: Vec<Adam> = c.meta(name)?;
+            if states.len() != n {
+                return Err(CheckpointError::Invalid(format!(
+                    "{name}: {} optimiser states, expected {n}",
+                    states.len()
+                )));
+            }
+            return Ok(states);
+        }
+        (0..n)
+            .map(|i| Adam::load(c, &format!("{name}.{i}")))
+            .collect()
     }
 
     /// Fresh state for `num_params` parameters.
@@ -284,5 +349,32 @@ mod tests {
         adam.set_learning_rate(0.5);
         adam.step(&mut p, &[1.0]);
         assert!((p[0] + 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn states_round_trip_through_a_checkpoint_and_older_ones_still_load() {
+        let mut a = Adam::new(3, AdamConfig::default());
+        let mut p = [0.0f32; 3];
+        a.step(&mut p, &[1.0, -2.0, 0.5]);
+        let b = Adam::new(2, AdamConfig::default());
+        let mut w = CheckpointWriter::new();
+        a.save(&mut w, "actor_opt").expect("save");
+        Adam::save_all(&[a.clone(), b.clone()], &mut w, "critic_opts").expect("save");
+        // What an older dojo wrote: whole states as JSON.
+        w.meta("old_opt", &a).expect("meta");
+        w.meta("old_opts", &[&a, &b]).expect("meta");
+        let c = Checkpoint::from_bytes(&w.into_bytes().expect("bytes")).expect("parse");
+        assert!(c.has_tensor("actor_opt.exp_avg"));
+        assert_eq!(Adam::load(&c, "actor_opt").expect("load"), a);
+        assert_eq!(
+            Adam::load_all(&c, "critic_opts", 2).expect("load"),
+            [a.clone(), b.clone()]
+        );
+        assert_eq!(Adam::load(&c, "old_opt").expect("legacy"), a);
+        assert_eq!(Adam::load_all(&c, "old_opts", 2).expect("legacy"), [a, b]);
+        assert!(
+            Adam::load_all(&c, "old_opts", 3).is_err(),
+            "a wrong count is refused"
+        );
     }
 }
