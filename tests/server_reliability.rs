@@ -191,6 +191,40 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_while_a_wide_learner_is_built_ends_the_job_within_the_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+    // PPO's orthogonal initialisation of two 1536x1536 layers takes seconds, inside Mlp::new
+    // where no interruption point reaches.
+    let spec = pb::JobSpec {
+        env_id: "Pendulum-v1".into(),
+        algo: "ppo".into(),
+        hyperparams: hyper(&[("net_arch", list(&[1536.0, 1536.0]))]),
+        total_steps: 100_000,
+        ..Default::default()
+    };
+    let id = start(&mut client, spec).await;
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let (job, took) = stop_timed(&mut client, &id).await;
+    println!("stop while building a wide learner took {took:?}");
+    assert!(is_state(&job, pb::JobState::Stopped), "{job:?}");
+    assert!(took < STOP_BOUND, "StopJob took {took:?}");
+    assert!(job.reason.contains("being built"), "{}", job.reason);
+    // It never had a policy, and says so.
+    let act = client
+        .act(pb::ActRequest {
+            job_id: id.clone(),
+            observation: vec![1.0, 0.0, 0.0],
+            ..Default::default()
+        })
+        .await
+        .expect_err("no policy");
+    assert_eq!(act.code(), Code::FailedPrecondition, "{act:?}");
+    assert!(act.message().contains("no policy"), "{act:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stop_during_a_long_evaluation_checkpoints_the_untouched_learner() {
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(dir.path(), &[]);

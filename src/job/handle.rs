@@ -89,6 +89,17 @@ impl JobHandle {
         r
     }
 
+    /// Whether the job is in `state` (any when `None`) and carries every one of `labels`.
+    pub fn matches(
+        &self,
+        state: Option<JobState>,
+        labels: &std::collections::BTreeMap<String, String>,
+    ) -> bool {
+        let r = lock(&self.record);
+        state.is_none_or(|s| s == r.state)
+            && labels.iter().all(|(k, v)| r.spec.labels.get(k) == Some(v))
+    }
+
     /// Follows the job's state (for StopJob's wait and for streams).
     pub fn phase(&self) -> watch::Receiver<Phase> {
         self.phase.subscribe()

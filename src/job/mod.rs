@@ -16,7 +16,7 @@ mod spec;
 pub mod store;
 mod stream;
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, RwLock};
 use std::thread::JoinHandle;
@@ -76,7 +76,8 @@ struct Sched {
 pub(crate) struct Shared {
     store: Store,
     limits: Limits,
-    jobs: RwLock<HashMap<u64, Arc<JobHandle>>>,
+    /// Every job by id; ordered, so ListJobs walks from the newest without sorting.
+    jobs: RwLock<BTreeMap<u64, Arc<JobHandle>>>,
     sched: Mutex<Sched>,
     /// Held from a job's id assignment to its place in the queue, so the queue is in id
     /// order; maps each client `request_id` to the job it created.
@@ -96,7 +97,7 @@ impl Manager {
     pub fn open(data_dir: &Path, limits: Limits) -> Result<Manager, JobError> {
         let store = Store::open(data_dir)?;
         let loaded = store.load_jobs()?;
-        let mut jobs = HashMap::new();
+        let mut jobs = BTreeMap::new();
         let mut submissions = HashMap::new();
         let (mut resume, mut pending) = (Vec::new(), Vec::new());
         for (record, last_seq) in loaded {
@@ -219,15 +220,19 @@ impl Manager {
         // history, or not at all.
         let id = self.shared.store.insert_job(&mut record, &submitted)?;
         let job = Arc::new(JobHandle::new(record, submitted.seq));
-        self.shared
-            .jobs
-            .write()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(id, job.clone());
+        {
+            // Known and queued at once: a StopJob never sees the job between the two.
+            let mut sched = lock(&self.shared.sched);
+            self.shared
+                .jobs
+                .write()
+                .unwrap_or_else(|p| p.into_inner())
+                .insert(id, job.clone());
+            sched.queue.push_back(id);
+        }
         if let Some(key) = request_id {
             submissions.insert(key, id);
         }
-        lock(&self.shared.sched).queue.push_back(id);
         drop(submissions);
         self.shared.schedule();
         Ok(job.record())
@@ -243,32 +248,21 @@ impl Manager {
     pub fn list(
         &self,
         state: Option<JobState>,
-        labels: &std::collections::BTreeMap<String, String>,
+        labels: &BTreeMap<String, String>,
         before: u64,
         limit: usize,
     ) -> (Vec<JobRecord>, bool) {
         let jobs = self.shared.jobs.read().unwrap_or_else(|p| p.into_inner());
-        let mut ids: Vec<u64> = jobs
-            .keys()
-            .copied()
-            .filter(|&id| before == 0 || id < before)
-            .collect();
-        ids.sort_unstable_by(|a, b| b.cmp(a));
-        let mut out = Vec::new();
-        for id in ids {
-            let record = jobs[&id].record();
-            let state_ok = state.is_none_or(|s| s == record.state);
-            let labels_ok = labels
-                .iter()
-                .all(|(k, v)| record.spec.labels.get(k) == Some(v));
-            if state_ok && labels_ok {
-                if out.len() == limit {
-                    return (out, true);
-                }
-                out.push(record);
-            }
-        }
-        (out, false)
+        let below = if before == 0 { u64::MAX } else { before };
+        // Records are copied only for the page: matching looks at each one in place.
+        let mut matching = jobs
+            .range(..below)
+            .rev()
+            .map(|(_, job)| job)
+            .filter(|job| job.matches(state, labels));
+        let out: Vec<JobRecord> = matching.by_ref().take(limit).map(|j| j.record()).collect();
+        let more = matching.next().is_some();
+        (out, more)
     }
 
     /// Asks a job to stop. A PENDING job is STOPPED at once; a RUNNING one stops after its
@@ -343,7 +337,8 @@ impl Manager {
             }
         }
         Err(JobError::FailedPrecondition(format!(
-            "{} has no policy yet (it is {}); a policy exists once the job has started",
+            "{} has no policy (it is {}): a job has one once its learner is built, soon after it \
+             starts running",
             public_id(id),
             job.record().state
         )))

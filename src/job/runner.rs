@@ -4,8 +4,9 @@
 //! outlasts by [`super::STOP_GRACE`] interrupts the unit; the interrupted learner is dropped
 //! unsaved, so every checkpoint holds a learner between two units.
 
-use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::sync::{Arc, mpsc};
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::algo::{self, EpisodeMetrics, LearnError, Learner};
@@ -25,35 +26,56 @@ enum End {
     Shutdown,
 }
 
+/// What a panic says, for a job's reason.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".to_owned())
+}
+
 /// The thread body.
 pub(super) fn run(shared: Arc<Shared>, job: Arc<JobHandle>) {
+    // A build a stop gave up waiting for; the slot is freed once it has finished.
+    let mut builder = None;
     // A panic in a learner must not leave its job RUNNING forever or leak its slot.
-    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_job(&shared, &job)))
-        .unwrap_or_else(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_owned())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".to_owned());
-            Err(JobError::Internal(format!("the learner panicked: {what}")))
-        });
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_job(&shared, &job, &mut builder)
+    }))
+    .unwrap_or_else(|panic| {
+        let what = panic_message(&*panic);
+        Err(JobError::Internal(format!("the learner panicked: {what}")))
+    });
+    let release = {
+        let (shared, id) = (shared.clone(), job.id);
+        move || {
+            if let Some(build) = builder {
+                let _ = build.join();
+            }
+            shared.finished(id);
+        }
+    };
     let (state, reason) = match outcome {
         Ok(End::Succeeded(reason)) => (JobState::Succeeded, reason),
         Ok(End::Stopped(reason)) => (JobState::Stopped, reason),
-        Ok(End::Shutdown) => {
-            shared.finished(job.id);
-            return;
-        }
+        Ok(End::Shutdown) => return release(),
         Err(e) => (JobState::Failed, e.to_string()),
     };
-    record_end(&shared, &job, state, reason);
+    record_end(&shared, &job, state, reason, release);
 }
 
 /// Records the job's end. When the store refuses (a full disk), the job ends FAILED in memory
 /// at once, for GetJob and every stream, its slot is freed, and this thread keeps trying to
 /// record the end until the store takes it or the server shuts down (the job then stays
 /// RUNNING in the store and resumes from its checkpoint at the next start).
-fn record_end(shared: &Arc<Shared>, job: &JobHandle, state: JobState, reason: String) {
+fn record_end(
+    shared: &Shared,
+    job: &JobHandle,
+    state: JobState,
+    reason: String,
+    release: impl FnOnce(),
+) {
     let end = |state: JobState, reason: String| {
         job.emit(
             &shared.store,
@@ -69,8 +91,7 @@ fn record_end(shared: &Arc<Shared>, job: &JobHandle, state: JobState, reason: St
         )
     };
     let Err(error) = end(state, reason.clone()) else {
-        shared.finished(job.id);
-        return;
+        return release();
     };
     eprintln!(
         "dojo: {}: cannot record its end: {error}",
@@ -82,7 +103,7 @@ fn record_end(shared: &Arc<Shared>, job: &JobHandle, state: JobState, reason: St
     };
     job.end_unrecorded(&intended, &error);
     let reason = format!("{intended}; the store could not record this at first ({error})");
-    shared.finished(job.id);
+    release();
     let mut wait = Duration::from_millis(100);
     while !shared.shutting_down() {
         std::thread::sleep(wait);
@@ -111,7 +132,55 @@ fn due(every: u64, last: u64, t: u64) -> bool {
     every > 0 && t / every > last / every
 }
 
-fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
+/// The learner, made on a thread of its own.
+type Made = Result<Box<dyn Learner>, JobError>;
+
+/// Builds or restores the learner on a thread of its own and waits for it while no stop is
+/// due. Building can take seconds where no interruption point reaches (the orthogonal
+/// initialisation of a 2048-wide layer, reading a checkpoint of gigabytes). `None` when a
+/// stop outlasted the grace: the thread is left in `builder` to finish, and the job's slot,
+/// with the memory the build takes, is freed only once it has.
+fn prepare(
+    job: &JobHandle,
+    builder: &mut Option<JoinHandle<()>>,
+    make: impl FnOnce() -> Made + Send + 'static,
+) -> Result<Option<Box<dyn Learner>>, JobError> {
+    let (tx, rx) = mpsc::channel();
+    let build = std::thread::Builder::new()
+        .name(format!("{}-build", public_id(job.id)))
+        .spawn(move || {
+            let _ = tx.send(make());
+        })
+        .map_err(|e| JobError::Internal(format!("cannot start a thread: {e}")))?;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(10)) {
+            Ok(made) => {
+                let _ = build.join();
+                return made.map(Some);
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) if job.interrupt.is_due() => {
+                *builder = Some(build);
+                return Ok(None);
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                let what = match build.join() {
+                    Err(panic) => panic_message(&*panic),
+                    Ok(()) => "it ended without a learner".to_owned(),
+                };
+                return Err(JobError::Internal(format!(
+                    "building the learner failed: {what}"
+                )));
+            }
+        }
+    }
+}
+
+fn run_job(
+    shared: &Shared,
+    job: &JobHandle,
+    builder: &mut Option<JoinHandle<()>>,
+) -> Result<End, JobError> {
     let store = &shared.store;
     let record = job.record();
     let spec = record.spec.clone();
@@ -138,17 +207,13 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
     // current limits refuse (a network no stop could interrupt) ends FAILED with the reason
     // instead of taking its slot at every start.
     let valid = validate(&spec)?;
-    let mut learner: Box<dyn Learner> = match std::fs::read(&ckpt) {
+    let (made, restored) = match std::fs::read(&ckpt) {
         Ok(bytes) => {
-            let learner = algo::restore(&bytes).map_err(|source| JobError::Restore {
-                path: ckpt.display().to_string(),
-                source,
-            })?;
-            running(format!(
-                "resumed from checkpoint at step {}",
-                learner.total_steps()
-            ))?;
-            learner
+            let path = ckpt.display().to_string();
+            let restore = move || -> Made {
+                algo::restore(&bytes).map_err(|source| JobError::Restore { path, source })
+            };
+            (prepare(job, builder, restore)?, true)
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             running(if record.started_ms.is_some() {
@@ -156,10 +221,29 @@ fn run_job(shared: &Shared, job: &JobHandle) -> Result<End, JobError> {
             } else {
                 "started".to_owned()
             })?;
-            algo::build(valid.learner)?
+            let spec = valid.learner;
+            let build = move || -> Made { Ok(algo::build(spec)?) };
+            (prepare(job, builder, build)?, false)
         }
         Err(e) => return Err(JobError::io(&ckpt, e)),
     };
+    let Some(mut learner) = made else {
+        return Ok(match job.stop_request() {
+            StopRequest::Shutdown => End::Shutdown,
+            StopRequest::User | StopRequest::None => End::Stopped(format!(
+                "stopped by request while its learner was being built, which outlasted the \
+                 {} s grace; the training state is the checkpoint at step {}",
+                STOP_GRACE.as_secs_f64(),
+                record.checkpoint_step
+            )),
+        });
+    };
+    if restored {
+        running(format!(
+            "resumed from checkpoint at step {}",
+            learner.total_steps()
+        ))?;
+    }
     let mut seen = Recorded {
         episodes: record.episodes_done,
         eval_step: record.last_eval.as_ref().map_or(0, |e| e.total_steps),

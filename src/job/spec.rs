@@ -97,7 +97,7 @@ fn check_label(key: &str, value: &str) -> Result<(), JobError> {
             "label keys are 1-63 characters of a-z, 0-9, '_', '.', '-'",
         ));
     }
-    if value.len() > 200 {
+    if value.chars().count() > 200 {
         return Err(JobError::invalid(
             field(),
             "label values are at most 200 characters",
