@@ -23,8 +23,10 @@
 //! step for a job the model cannot call small. At the end no job may be PENDING or RUNNING,
 //! and the server must still be alive and answer.
 //!
-//! Defects found and not fixed here are marked `// KNOWN:` where a check lets them pass;
-//! each names its defect and what the server does.
+//! A defect the suite finds is fixed in the server, not tolerated here: the eight it found
+//! first (label values counted in bytes, tonic's own codes for oversized and malformed bodies,
+//! ListJobs walking every record, a wide learner's build outlasting a stop, optimiser moments
+//! overflowing the checkpoint header, whole numbers past 2^53) are.
 //!
 //! proptest's `TestRunner` runs each worker's cases from a fixed ChaCha seed, so the requests
 //! are the same on every run (the replies depend on timing, which four concurrent workers make
@@ -102,8 +104,6 @@ const SMALL_BYTES: f64 = 64e6;
 const SMALL_FLOPS: f64 = 1e9;
 /// Whole numbers past this are sent as doubles, not integers (2^53).
 const EXACT_INTEGERS: f64 = 9_007_199_254_740_992.0;
-/// Jobs in the store past which ListJobs stalls the server (KNOWN defect 4).
-const LIST_STALL_JOBS: u64 = 1000;
 
 #[test]
 fn api_fuzz() {
@@ -1485,10 +1485,6 @@ struct Allowed {
     precondition: bool,
     exhausted: bool,
     already_exists: bool,
-    /// KNOWN: tonic refuses an oversized message with OUT_OF_RANGE (see `Ctx::allowed`).
-    out_of_range: bool,
-    /// KNOWN: the health service answers a malformed body INTERNAL (see `Ctx::exec`).
-    internal: bool,
 }
 
 impl Allowed {
@@ -1506,8 +1502,6 @@ impl Allowed {
             Code::FailedPrecondition => self.precondition,
             Code::ResourceExhausted => self.exhausted,
             Code::AlreadyExists => self.already_exists,
-            Code::OutOfRange => self.out_of_range,
-            Code::Internal => self.internal,
             _ => false,
         }
     }
@@ -1574,14 +1568,10 @@ struct StartFacts {
     wrong: Vec<String>,
     /// Field paths the model cannot judge (allowed in a message, but not required).
     unsure: Vec<String>,
-    /// Field paths a KNOWN defect may report (allowed in a message, but not required).
-    known: Vec<String>,
     /// Hyperparameter and parameter keys that are unknown names (for a known algo / env).
     unknown_names: Vec<String>,
     /// Whether the server may refuse it for memory or compute.
     maybe_big: bool,
-    /// KNOWN: a PPO job whose orthogonal initialisation is slow to build (see `check_stop`).
-    slow_build: bool,
 }
 
 /// Whether `v` (or anything inside it) is a number that is not finite.
@@ -1693,12 +1683,6 @@ impl Catalog {
                     .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b"_.-".contains(&b));
             if !key_ok || v.chars().count() > 200 {
                 f.wrong.push("spec.labels".into());
-            } else if v.len() > 200 {
-                // KNOWN: defect 1 of the report. The proto and docs/API.md allow label values
-                // of at most 200 characters; the server counts bytes, so 101 to 200
-                // characters outside ASCII are refused ("label values are at most 200
-                // characters"). Either answer passes until that is fixed.
-                f.known.push("spec.labels".into());
             }
         }
         let env = self.env(&spec.env_id);
@@ -1754,15 +1738,6 @@ impl Catalog {
                 _ if has_non_finite(v) => f.wrong.push(path),
                 Some(a) => match rule(&a.name, k) {
                     Some((r, _)) if !rule_allows(r, v) => f.wrong.push(path),
-                    // KNOWN: defect 7 of the report. A whole number from 2^53 up (exact as
-                    // a double, inside learning_starts' stated range) is not converted to
-                    // an integer and is refused "allowed: a whole number from 0 to
-                    // 18446744073709551615". Either answer passes until that is fixed.
-                    Some((Rule::Whole(..), _))
-                        if number_of(v).is_some_and(|x| x >= EXACT_INTEGERS) =>
-                    {
-                        f.known.push(path)
-                    }
                     Some(_) => {}
                     None => f.unsure.push(path),
                 },
@@ -1798,17 +1773,6 @@ impl Catalog {
                     f.wrong.push(path("batch_size"));
                 }
             }
-            let widest = match effective(a, &env.id, &given, "net_arch").map(|v| &v.kind) {
-                Some(Some(Kind::ListValue(l))) => {
-                    l.values.iter().filter_map(number_of).fold(0.0, f64::max)
-                }
-                _ => 0.0,
-            };
-            let ortho = !matches!(
-                effective(a, &env.id, &given, "ortho_init").map(|v| &v.kind),
-                Some(Some(Kind::BoolValue(false)))
-            );
-            f.slow_build = a.name == "ppo" && ortho && widest >= 1536.0;
             let (bytes, flops) = cost(a, env, &given);
             f.maybe_big = bytes > SMALL_BYTES || flops > SMALL_FLOPS || !f.unsure.is_empty();
         }
@@ -1879,8 +1843,6 @@ struct Outcome {
     result: Result<Got, tonic::Status>,
     /// Time to the reply (for a stream: to its first response or error).
     latency: Duration,
-    /// Whether another request's ListJobs was in flight at some point meanwhile.
-    beside_list: bool,
 }
 
 async fn send(grpc: &Grpc<Channel>, rpc: Rpc, body: Vec<u8>, stream_read: Duration) -> Outcome {
@@ -1891,7 +1853,6 @@ async fn send(grpc: &Grpc<Channel>, rpc: Rpc, body: Vec<u8>, stream_read: Durati
         return Outcome {
             result: Err(tonic::Status::unavailable(format!("client not ready: {e}"))),
             latency: t0.elapsed(),
-            beside_list: false,
         };
     }
     let timed_out = || tonic::Status::deadline_exceeded("no reply within the test's timeout");
@@ -1906,11 +1867,7 @@ async fn send(grpc: &Grpc<Channel>, rpc: Rpc, body: Vec<u8>, stream_read: Durati
             Err(_) => Err(timed_out()),
             Ok(r) => r.map(|r| Got::Unary(r.into_inner())),
         };
-        return Outcome {
-            result,
-            latency,
-            beside_list: false,
-        };
+        return Outcome { result, latency };
     }
     let reply = tokio::time::timeout(
         CALL_TIMEOUT,
@@ -1923,14 +1880,12 @@ async fn send(grpc: &Grpc<Channel>, rpc: Rpc, body: Vec<u8>, stream_read: Durati
             return Outcome {
                 result: Err(timed_out()),
                 latency,
-                beside_list: false,
             };
         }
         Ok(Err(status)) => {
             return Outcome {
                 result: Err(status),
                 latency,
-                beside_list: false,
             };
         }
         Ok(Ok(response)) => response.into_inner(),
@@ -1954,11 +1909,7 @@ async fn send(grpc: &Grpc<Channel>, rpc: Rpc, body: Vec<u8>, stream_read: Durati
         StreamEnd::Failed(status) if events.is_empty() => Err(status),
         end => Ok(Got::Stream(events, end)),
     };
-    Outcome {
-        result,
-        latency,
-        beside_list: false,
-    }
+    Outcome { result, latency }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1970,8 +1921,6 @@ struct JobInfo {
     env: Option<String>,
     /// The stop bound that applies.
     stop_bound: Duration,
-    /// KNOWN defect 5 applies (see `check_stop`).
-    slow_build: bool,
     /// Seen ended (its stream must end on its own, StopJob is FAILED_PRECONDITION).
     ended: bool,
     /// Seen serving a policy (Act and ExportPolicy must then work).
@@ -1999,9 +1948,7 @@ struct Stats {
     /// StopJob replies that ended a job which was RUNNING when asked, and the longest one.
     stops_of_running: u64,
     slowest_stop: Duration,
-    /// Slow rejections tolerated as KNOWN defect 4.
-    slow_beside_list: u64,
-    /// ExportPolicy replies past 4 MiB, tolerated as KNOWN defect 8.
+    /// ExportPolicy replies past 4 MiB (wide actors; see docs/API.md).
     oversized_exports: u64,
     /// The job whose owner stop took longest.
     slowest_stop_job: String,
@@ -2019,12 +1966,6 @@ struct Ctx {
     /// request_id -> (the spec it created a job with, normalized; the job id).
     keys: Mutex<HashMap<String, (pb::JobSpec, String)>>,
     stats: Mutex<Stats>,
-    /// ListJobs calls begun, and in flight, to tell which replies had one beside them.
-    lists_begun: AtomicU64,
-    lists_in_flight: AtomicU64,
-    /// StopJob replies of jobs still RUNNING, tolerated as KNOWN defect 5: the end of the run
-    /// waits for them.
-    still_stopping: AtomicU64,
     /// Failures outside a case (owner stops, the end of the run).
     failures: Mutex<Vec<String>>,
     abort: AtomicBool,
@@ -2105,32 +2046,6 @@ impl Ctx {
         call
     }
 
-    /// Sends on worker `w`'s connection, noting whether a ListJobs was in flight meanwhile.
-    async fn call(&self, w: usize, rpc: Rpc, body: Vec<u8>, stream_read: Duration) -> Outcome {
-        let mine = u64::from(rpc == Rpc::ListJobs);
-        let begun = self.lists_begun.fetch_add(mine, Ordering::SeqCst) + mine;
-        let busy = self.lists_in_flight.fetch_add(mine, Ordering::SeqCst) > 0;
-        let mut outcome = send(&self.grpc[w % 2], rpc, body, stream_read).await;
-        self.lists_in_flight.fetch_sub(mine, Ordering::SeqCst);
-        outcome.beside_list = busy || self.lists_begun.load(Ordering::SeqCst) > begun;
-        outcome
-    }
-
-    /// Whether a rejection slower than the bound is KNOWN defect 4 rather than a failure.
-    fn slow_beside_list(&self, outcome: &Outcome) -> bool {
-        // KNOWN: defect 4 of the report. ListJobs walks and clones every job's record on
-        // one of the server's two async runtime threads, so with thousands of jobs two
-        // concurrent ListJobs stall every other RPC past 100 ms. A slow rejection is
-        // tolerated (and counted) only while a ListJobs was in flight with over
-        // `LIST_STALL_JOBS` jobs in the store.
-        let known =
-            outcome.beside_list && self.created_max.load(Ordering::SeqCst) > LIST_STALL_JOBS;
-        if known {
-            lock(&self.stats).slow_beside_list += 1;
-        }
-        known
-    }
-
     fn record(&self, rpc: Rpc, outcome: &Outcome, case: bool) {
         let mut s = lock(&self.stats);
         *s.codes
@@ -2180,7 +2095,6 @@ impl Ctx {
         let info = JobInfo {
             env: job.spec.as_ref().map(|s| s.env_id.clone()),
             stop_bound: stop_bound(job.memory_bytes, facts),
-            slow_build: facts.is_some_and(|f| f.slow_build),
             ended: is_ended(job.state),
             has_policy: false,
             owner: w,
@@ -2232,7 +2146,7 @@ impl Ctx {
             LIVE_STREAM_READ
         };
         let body_len = body.len();
-        let outcome = self.call(w, rpc, body, stream_read).await;
+        let outcome = send(&self.grpc[w % 2], rpc, body, stream_read).await;
         let facts = match &view {
             Ok(Call::Start { request, .. }) => Some(self.cat.start_facts(request)),
             _ => None,
@@ -2265,11 +2179,11 @@ impl Ctx {
                     "the request body is not a valid {}",
                     rpc.request_type()
                 ));
-                // KNOWN: defect 3 of the report. grpc.health.v1.Health decodes with
-                // tonic-prost's codec, which answers a malformed body INTERNAL ("failed to
-                // decode Protobuf message"); docs/API.md keeps INTERNAL for a failing data
-                // directory, and the DojoService's own codec says INVALID_ARGUMENT.
-                a.internal = rpc == Rpc::Health;
+                // The health service decodes with tonic-prost's codec: the message is
+                // tonic-prost's, the code the API's (the server rewrites its INTERNAL).
+                if rpc == Rpc::Health {
+                    a.invalid("failed to decode Protobuf message");
+                }
                 a
             }
             Ok(view) => self.allowed(body_len, view, facts.as_ref(), before.as_ref(), lo, hi),
@@ -2279,8 +2193,7 @@ impl Ctx {
         if let Err(status) = &outcome.result {
             let code = status.code();
             let forbidden = match code {
-                Code::Internal => !allowed.internal,
-                Code::Unknown | Code::Unimplemented | Code::Unavailable => true,
+                Code::Internal | Code::Unknown | Code::Unimplemented | Code::Unavailable => true,
                 // The test's own timeout: the server did not answer.
                 Code::DeadlineExceeded => true,
                 _ => false,
@@ -2288,7 +2201,7 @@ impl Ctx {
             if forbidden {
                 return Err(context(format!("forbidden status {status:?}")));
             }
-            if outcome.latency > REJECT_BOUND && !self.slow_beside_list(&outcome) {
+            if outcome.latency > REJECT_BOUND {
                 return Err(context(format!(
                     "a rejection took {} ms (bound {} ms): {status:?}",
                     outcome.latency.as_millis(),
@@ -2356,10 +2269,6 @@ impl Ctx {
         if body_len > MAX_REQUEST_BYTES {
             return Allowed {
                 exhausted: true,
-                // KNOWN: defect 2 of the report. A body past the 4 MiB limit is refused with
-                // OUT_OF_RANGE (tonic's choice), not RESOURCE_EXHAUSTED as docs/API.md states
-                // for limits and gRPC's status code list gives for an oversized message.
-                out_of_range: true,
                 ..Allowed::default()
             };
         }
@@ -2393,7 +2302,7 @@ impl Ctx {
         match view {
             Call::Start { request, .. } => {
                 let f = facts.expect("facts of a StartJob");
-                for p in f.wrong.iter().chain(&f.unsure).chain(&f.known) {
+                for p in f.wrong.iter().chain(&f.unsure) {
                     a.invalid(p.clone());
                 }
                 if f.wrong.is_empty() {
@@ -2499,9 +2408,9 @@ impl Ctx {
         if let Got::Unary(bytes) = got
             && bytes.len() > MAX_REQUEST_BYTES
         {
-            // KNOWN: defect 8 of the report. ExportPolicy of an accepted job with wide layers
-            // (16.9 MB for an actor of [2048, 2048]) is past the 4 MiB that gRPC clients
-            // accept by default (grpcio, grpcurl, tonic), which refuse it.
+            // ExportPolicy of an accepted job with wide layers (16.9 MB for an actor of
+            // [2048, 2048]) is past the 4 MiB that gRPC clients accept by default; docs/API.md
+            // says to raise the client's limit for such policies. Every other reply fits.
             if matches!(view, Call::Export(_)) {
                 lock(&self.stats).oversized_exports += 1;
             } else {
@@ -2578,9 +2487,7 @@ impl Ctx {
             }
             Call::Stop(r) => {
                 let job = job_of(got)?;
-                if check_stop(&job, &r.job_id, latency, before)? {
-                    self.still_stopping.fetch_add(1, Ordering::SeqCst);
-                }
+                check_stop(&job, &r.job_id, latency, before)?;
                 if let Ok(Some(n)) = parse_public(&job.job_id) {
                     self.mark(n, |j| j.ended = true);
                 }
@@ -2664,9 +2571,13 @@ impl Ctx {
         let request = pb::StopJobRequest {
             job_id: job_id.clone(),
         };
-        let outcome = self
-            .call(w, Rpc::StopJob, request.encode_to_vec(), LIVE_STREAM_READ)
-            .await;
+        let outcome = send(
+            &self.grpc[w % 2],
+            Rpc::StopJob,
+            request.encode_to_vec(),
+            LIVE_STREAM_READ,
+        )
+        .await;
         self.record(Rpc::StopJob, &outcome, false);
         self.mark(n, |j| j.stopped = true);
         let context = |what: String| {
@@ -2682,12 +2593,8 @@ impl Ctx {
                     Ok(job) => job,
                     Err(e) => return self.failure(context(format!("reply does not decode: {e}"))),
                 };
-                match check_stop(&job, &job_id, outcome.latency, Some(&info)) {
-                    Err(e) => return self.failure(context(e)),
-                    Ok(true) => {
-                        self.still_stopping.fetch_add(1, Ordering::SeqCst);
-                    }
-                    Ok(false) => {}
+                if let Err(e) = check_stop(&job, &job_id, outcome.latency, Some(&info)) {
+                    return self.failure(context(e));
                 }
                 self.mark(n, |j| j.ended = true);
                 {
@@ -2701,13 +2608,15 @@ impl Ctx {
                     }
                 }
                 if job.state == pb::JobState::Stopped as i32 && job.started_at.is_some() {
-                    self.act_after_stop(w, n, &info).await;
+                    // Stopped before its learner existed, it never had a policy.
+                    let built = !job.reason.contains("while its learner was being built");
+                    self.act_after_stop(w, n, &info, built).await;
                 }
             }
             Err(status)
                 if status.code() == Code::FailedPrecondition
                     && status.message().contains("already ended")
-                    && (outcome.latency <= REJECT_BOUND || self.slow_beside_list(&outcome)) =>
+                    && outcome.latency <= REJECT_BOUND =>
             {
                 self.mark(n, |j| j.ended = true);
             }
@@ -2721,7 +2630,7 @@ impl Ctx {
         }
     }
 
-    async fn act_after_stop(&self, w: usize, n: u64, info: &JobInfo) {
+    async fn act_after_stop(&self, w: usize, n: u64, info: &JobInfo, built: bool) {
         let Some(env) = info.env.as_deref().and_then(|id| self.cat.env(id)) else {
             return;
         };
@@ -2730,9 +2639,13 @@ impl Ctx {
             observation: vec![0.0; env.obs],
             ..Default::default()
         };
-        let outcome = self
-            .call(w, Rpc::Act, request.encode_to_vec(), LIVE_STREAM_READ)
-            .await;
+        let outcome = send(
+            &self.grpc[w % 2],
+            Rpc::Act,
+            request.encode_to_vec(),
+            LIVE_STREAM_READ,
+        )
+        .await;
         self.record(Rpc::Act, &outcome, false);
         let action = match &outcome.result {
             Ok(Got::Unary(b)) => pb::ActResponse::decode(b.as_slice()).ok(),
@@ -2742,6 +2655,9 @@ impl Ctx {
             Some(a) if a.action.len() == env.act && a.action.iter().all(|x| x.is_finite()) => {
                 self.mark(n, |j| j.has_policy = true);
             }
+            None if !built
+                && matches!(&outcome.result, Err(s) if s.code() == Code::FailedPrecondition
+                    && s.message().contains("has no policy")) => {}
             _ => self.failure(format!(
                 "Act on job-{n} after it was stopped: {:?}\nit was started by: {}",
                 outcome.result.as_ref().map(|_| "a malformed action"),
@@ -2821,14 +2737,11 @@ fn check_message(status: &tonic::Status, call: &Call) -> Result<(), String> {
 /// How long StopJob may take for a job the server estimates at `memory_bytes`: the 1 s
 /// grace with a small unit and checkpoint, writing a checkpoint of about that size at
 /// `CHECKPOINT_RATE`, and for a job that is not small one gradient step of up to 64 GFLOP
-/// on a shared core; KNOWN defect 5 has the server's 30 s.
+/// on a shared core.
 fn stop_bound(memory_bytes: u64, facts: Option<&StartFacts>) -> Duration {
     let mut bound = STOP_BOUND + Duration::from_secs_f64(memory_bytes as f64 / CHECKPOINT_RATE);
     if facts.is_none_or(|f| f.maybe_big) {
         bound += BIG_STEP;
-    }
-    if facts.is_some_and(|f| f.slow_build) {
-        bound = bound.max(BIG_STOP_BOUND);
     }
     bound
 }
@@ -2843,26 +2756,18 @@ fn check_failed_reason(job_id: &str, state: i32, reason: &str) -> Result<(), Str
     if state != pb::JobState::Failed as i32 || reason.starts_with("training diverged") {
         return Ok(());
     }
-    // KNOWN: defect 6 of the report. DDPG, TD3 and SAC put Adam's moment vectors in the
-    // checkpoint's JSON metadata; with layers about 1500 wide or more that passes
-    // safetensors' 100 MB header limit, every checkpoint fails, and the job ends FAILED
-    // ("bad checkpoint: header too large") when stopped or at its first checkpoint.
-    if reason.contains("bad checkpoint: header too large") {
-        return Ok(());
-    }
     Err(format!(
         "{job_id} FAILED for a reason other than divergence: {reason:?}"
     ))
 }
 
 /// StopJob's reply: the job, ended, within the bound.
-/// `Ok(true)`: the job is still RUNNING, tolerated as KNOWN defect 5.
 fn check_stop(
     job: &pb::Job,
     asked: &str,
     latency: Duration,
     info: Option<&JobInfo>,
-) -> Result<bool, String> {
+) -> Result<(), String> {
     let bound = info.map_or(BIG_STOP_BOUND, |j| j.stop_bound);
     if job.job_id != asked {
         return Err(format!("asked to stop {asked:?}, got {:?}", job.job_id));
@@ -2876,15 +2781,6 @@ fn check_stop(
             job.reason
         ));
     }
-    // KNOWN: defect 5 of the report. A PPO job with orthogonal initialisation (the
-    // default) and layers 1536 or more wide builds its learner for seconds (7.5 s for
-    // [2048, 2048] on an idle machine, 28.7 s under this suite's load) before its first stop
-    // check; the 64 GFLOP rule bounds a gradient step, not that. Such a job has the server's
-    // 30 s bound, and may still be RUNNING when StopJob gives up waiting.
-    let slow_build = info.is_some_and(|j| j.slow_build);
-    if slow_build && !is_ended(job.state) && latency >= Duration::from_secs(30) {
-        return Ok(true);
-    }
     check_failed(job)?;
     if !is_ended(job.state) {
         return Err(format!(
@@ -2894,7 +2790,7 @@ fn check_stop(
             latency.as_millis()
         ));
     }
-    Ok(false)
+    Ok(())
 }
 
 /// A ListJobs page: newest first, within the page size and the token, matching the filters.
@@ -3168,9 +3064,6 @@ fn fuzz(requests: u32) {
         jobs: Mutex::new(BTreeMap::new()),
         keys: Mutex::new(HashMap::new()),
         stats: Mutex::new(Stats::default()),
-        lists_begun: AtomicU64::new(0),
-        lists_in_flight: AtomicU64::new(0),
-        still_stopping: AtomicU64::new(0),
         failures: Mutex::new(Vec::new()),
         abort: AtomicBool::new(false),
     };
@@ -3239,48 +3132,35 @@ async fn finish(ctx: &Ctx, server: &Server) {
     for w in 0..WORKERS {
         ctx.stop_due(w, None).await;
     }
-    // Stops still under way (KNOWN defect 5) get two more minutes; otherwise one look.
-    let patience = if ctx.still_stopping.load(Ordering::SeqCst) > 0 {
-        Duration::from_secs(120)
-    } else {
-        Duration::ZERO
-    };
-    let t0 = Instant::now();
-    loop {
-        let mut left = Vec::new();
-        for state in [pb::JobState::Pending, pb::JobState::Running] {
-            let request = pb::ListJobsRequest {
-                state: state as i32,
-                page_size: 1000,
-                ..Default::default()
-            };
-            let outcome = send(
-                &ctx.grpc[0],
-                Rpc::ListJobs,
-                request.encode_to_vec(),
-                LIVE_STREAM_READ,
-            )
-            .await;
-            ctx.record(Rpc::ListJobs, &outcome, false);
-            match outcome.result {
-                Ok(Got::Unary(bytes)) => {
-                    let page = pb::ListJobsResponse::decode(bytes.as_slice()).expect("ListJobs");
-                    left.extend(page.jobs.into_iter().map(|j| (state, j.job_id)));
-                }
-                other => {
-                    ctx.failure(format!("ListJobs at the end: {:?}", other.map(|_| ())));
-                    return;
-                }
+    // Every job the workers started has been stopped and answered ended: one look.
+    let mut left = Vec::new();
+    for state in [pb::JobState::Pending, pb::JobState::Running] {
+        let request = pb::ListJobsRequest {
+            state: state as i32,
+            page_size: 1000,
+            ..Default::default()
+        };
+        let outcome = send(
+            &ctx.grpc[0],
+            Rpc::ListJobs,
+            request.encode_to_vec(),
+            LIVE_STREAM_READ,
+        )
+        .await;
+        ctx.record(Rpc::ListJobs, &outcome, false);
+        match outcome.result {
+            Ok(Got::Unary(bytes)) => {
+                let page = pb::ListJobsResponse::decode(bytes.as_slice()).expect("ListJobs");
+                left.extend(page.jobs.into_iter().map(|j| (state, j.job_id)));
+            }
+            other => {
+                ctx.failure(format!("ListJobs at the end: {:?}", other.map(|_| ())));
+                return;
             }
         }
-        if left.is_empty() {
-            break;
-        }
-        if t0.elapsed() >= patience {
-            ctx.failure(format!("jobs left PENDING or RUNNING at the end: {left:?}"));
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    if !left.is_empty() {
+        ctx.failure(format!("jobs left PENDING or RUNNING at the end: {left:?}"));
     }
     let health = send(
         &ctx.grpc[1],
@@ -3342,15 +3222,13 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
     let _ = writeln!(
         out,
         "jobs accepted {} (highest id {}), stops of started jobs {}; raw bodies decoding {} / \
-         malformed {}; stream events read {}; slow rejections beside a ListJobs (KNOWN \
-         defect 4) {}; ExportPolicy replies past 4 MiB (KNOWN defect 8) {}",
+         malformed {}; stream events read {}; ExportPolicy replies past 4 MiB {}",
         s.accepted,
         ctx.created_max.load(Ordering::SeqCst),
         s.stops_of_running,
         s.raw_decoding,
         s.raw_malformed,
         s.stream_events,
-        s.slow_beside_list,
         s.oversized_exports
     );
     let _ = writeln!(

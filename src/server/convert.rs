@@ -10,13 +10,23 @@ use dojo_envs::{ParamKind, ParamValue, shorten};
 
 use super::pb;
 
+/// 2^64, the first double past u64's range.
+const U64_END: f64 = 18_446_744_073_709_551_616.0;
+/// -2^63, i64's least value, exact as a double.
+const I64_MIN: f64 = -9_223_372_036_854_775_808.0;
+
 /// A protobuf Value as JSON; `field` names it in errors.
 pub fn json_from_value(v: &prost_types::Value, field: &str) -> Result<serde_json::Value, JobError> {
     Ok(match &v.kind {
         None | Some(Kind::NullValue(_)) => serde_json::Value::Null,
         // protobuf numbers are doubles; whole ones become JSON integers so integer
-        // hyperparameters (batch_size: 64) accept them.
-        Some(Kind::NumberValue(x)) if x.fract() == 0.0 && x.abs() < 9.007_199_254_740_992e15 => {
+        // hyperparameters (batch_size: 64) accept them, over the whole range of u64 and i64
+        // (every whole double in it converts exactly), so a range check, not a type error,
+        // answers a huge one.
+        Some(Kind::NumberValue(x)) if x.fract() == 0.0 && (0.0..U64_END).contains(x) => {
+            serde_json::Value::from(*x as u64)
+        }
+        Some(Kind::NumberValue(x)) if x.fract() == 0.0 && (I64_MIN..0.0).contains(x) => {
             serde_json::Value::from(*x as i64)
         }
         Some(Kind::NumberValue(x)) => serde_json::Number::from_f64(*x)

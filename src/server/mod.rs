@@ -2,6 +2,7 @@
 //! bearer-token authentication and TLS. This layer only converts between protobuf and the
 //! [`crate::job`] domain and maps [`JobError`] to status codes.
 
+mod api_codes;
 pub mod codec;
 mod convert;
 mod service;
@@ -19,6 +20,7 @@ use tonic::{Code, Request, Status};
 
 use crate::job::{JobError, Limits, Manager};
 
+use api_codes::ApiCodes;
 pub use service::Api;
 
 /// The generated protobuf types and gRPC stubs of `dojo.v1`.
@@ -195,13 +197,19 @@ pub async fn serve(
         stopping.begin_shutdown();
     };
     let served = builder
-        .add_service(health)
-        .add_service(InterceptedService::new(
+        .add_service(ApiCodes::new(health))
+        .add_service(ApiCodes::new(InterceptedService::new(
             pb::dojo_service_server::DojoServiceServer::new(api),
             auth.clone(),
-        ))
-        .add_service(InterceptedService::new(reflection_v1, auth.clone()))
-        .add_service(InterceptedService::new(reflection_v1alpha, auth))
+        )))
+        .add_service(ApiCodes::new(InterceptedService::new(
+            reflection_v1,
+            auth.clone(),
+        )))
+        .add_service(ApiCodes::new(InterceptedService::new(
+            reflection_v1alpha,
+            auth,
+        )))
         .serve_with_incoming_shutdown(incoming(listener), signal)
         .await;
     let stopping = manager.clone();
