@@ -935,6 +935,38 @@ fn request_id() -> BoxedStrategy<String> {
     .boxed()
 }
 
+/// A spec's generated scalars: seed, total_steps, stop_score, eval_every_steps, eval_episodes
+/// and checkpoint_every_steps.
+type Scalars = (u64, u64, Option<f64>, u64, u32, u64);
+
+/// A JobSpec from generated parts.
+fn assemble(
+    name: String,
+    labels: impl IntoIterator<Item = (String, String)>,
+    env_id: String,
+    env_params: impl IntoIterator<Item = (String, Value)>,
+    algo: String,
+    hyperparams: impl IntoIterator<Item = (String, Value)>,
+    scalars: Scalars,
+) -> pb::JobSpec {
+    let (seed, total_steps, stop_score, eval_every_steps, eval_episodes, checkpoint_every_steps) =
+        scalars;
+    pb::JobSpec {
+        name,
+        labels: labels.into_iter().collect(),
+        env_id,
+        env_params: env_params.into_iter().collect(),
+        algo,
+        hyperparams: hyperparams.into_iter().collect(),
+        seed,
+        total_steps,
+        stop_score,
+        eval_every_steps,
+        eval_episodes,
+        checkpoint_every_steps,
+    }
+}
+
 /// A job the server must accept: a small configuration with optional extras, all allowed.
 fn valid_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
     let algos: Vec<String> = cat.algos.iter().map(|a| a.name.clone()).collect();
@@ -963,22 +995,8 @@ fn valid_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
             );
             (Just(env.id.clone()), head, tail).prop_map(|(env_id, head, tail)| {
                 let (name, labels, algo, mut hyperparams, extra, env_params) = head;
-                let (seed, total_steps, stop_score, eval_every, eval_episodes, ckpt) = tail;
                 hyperparams.extend(extra);
-                pb::JobSpec {
-                    name,
-                    labels: labels.into_iter().collect(),
-                    env_id,
-                    env_params: env_params.into_iter().collect(),
-                    algo,
-                    hyperparams: hyperparams.into_iter().collect(),
-                    seed,
-                    total_steps,
-                    stop_score,
-                    eval_every_steps: eval_every,
-                    eval_episodes,
-                    checkpoint_every_steps: ckpt,
-                }
+                assemble(name, labels, env_id, env_params, algo, hyperparams, tail)
             })
         })
         .boxed()
@@ -1209,21 +1227,7 @@ fn chaos_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
     (head, tail)
         .prop_map(|(head, tail)| {
             let (name, labels, env_id, env_params, algo, hyperparams) = head;
-            let (seed, total_steps, stop_score, eval_every, eval_episodes, ckpt) = tail;
-            pb::JobSpec {
-                name,
-                labels: labels.into_iter().collect(),
-                env_id,
-                env_params: env_params.into_iter().collect(),
-                algo,
-                hyperparams: hyperparams.into_iter().collect(),
-                seed,
-                total_steps,
-                stop_score,
-                eval_every_steps: eval_every,
-                eval_episodes,
-                checkpoint_every_steps: ckpt,
-            }
+            assemble(name, labels, env_id, env_params, algo, hyperparams, tail)
         })
         .boxed()
 }

@@ -46,31 +46,22 @@ fn checkpoint_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
         .collect()
 }
 
-fn hyper(
-    pairs: &[(&str, prost_types::Value)],
-) -> std::collections::HashMap<String, prost_types::Value> {
-    pairs
-        .iter()
-        .map(|(k, v)| ((*k).to_owned(), v.clone()))
-        .collect()
-}
-
-/// A job's whole stream, or the status it ended with.
-async fn try_stream_all(
-    client: &mut pb::dojo_service_client::DojoServiceClient<tonic::transport::Channel>,
-    id: &str,
-) -> Result<Vec<pb::MetricEvent>, tonic::Status> {
-    let request = pb::StreamMetricsRequest {
-        job_id: id.into(),
-        from_episode: 0,
-        after_sequence: 0,
-    };
-    let mut stream = client.stream_metrics(request).await?.into_inner();
-    let mut events = Vec::new();
-    while let Some(e) = stream.message().await? {
-        events.push(e);
+/// A Pendulum-v1 job of `algo` with `hyperparams`, for `total_steps`.
+fn pendulum(
+    algo: &str,
+    hyperparams: &[(&str, prost_types::Value)],
+    total_steps: u64,
+) -> pb::JobSpec {
+    pb::JobSpec {
+        env_id: "Pendulum-v1".into(),
+        algo: algo.into(),
+        hyperparams: hyperparams
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), v.clone()))
+            .collect(),
+        total_steps,
+        ..Default::default()
     }
-    Ok(events)
 }
 
 /// StopJob, timed: the job it returns and how long the call took.
@@ -95,14 +86,11 @@ async fn a_ppo_job_evaluates_and_checkpoints_whenever_a_unit_crosses_the_cadence
     // The Pendulum preset: 4 envs x 1024 steps, so units end at multiples of 4096, which
     // land on a multiple of 10000 only at 2,560,000.
     let spec = pb::JobSpec {
-        env_id: "Pendulum-v1".into(),
-        algo: "ppo".into(),
         seed: 3,
-        total_steps: 45_000,
         eval_every_steps: 10_000,
         eval_episodes: 2,
         checkpoint_every_steps: 10_000,
-        ..Default::default()
+        ..pendulum("ppo", &[], 45_000)
     };
     let id = start(&mut client, spec).await;
     let events = stream_all(&mut client, &id, 0).await;
@@ -128,18 +116,16 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
     let mut client = server.client().await;
     // One unit is 8192 rollout steps and 20 epochs of 4 minibatches of 2048 rows through
     // 1024x1024 networks: some 25 GFLOP a minibatch, tens of seconds a unit.
-    let spec = pb::JobSpec {
-        env_id: "Pendulum-v1".into(),
-        algo: "ppo".into(),
-        hyperparams: hyper(&[
+    let spec = pendulum(
+        "ppo",
+        &[
             ("net_arch", list(&[1024.0, 1024.0])),
             ("n_steps", num(2048.0)),
             ("batch_size", num(2048.0)),
             ("n_epochs", num(20.0)),
-        ]),
-        total_steps: 1_000_000,
-        ..Default::default()
-    };
+        ],
+        1_000_000,
+    );
     let id = start(&mut client, spec.clone()).await;
     wait_for(&mut client, &id, Duration::from_secs(30), |j| {
         is_state(j, pb::JobState::Running)
@@ -197,13 +183,7 @@ async fn a_stop_while_a_wide_learner_is_built_ends_the_job_within_the_bound() {
     let mut client = server.client().await;
     // PPO's orthogonal initialisation of two 1536x1536 layers takes seconds, inside Mlp::new
     // where no interruption point reaches.
-    let spec = pb::JobSpec {
-        env_id: "Pendulum-v1".into(),
-        algo: "ppo".into(),
-        hyperparams: hyper(&[("net_arch", list(&[1536.0, 1536.0]))]),
-        total_steps: 100_000,
-        ..Default::default()
-    };
+    let spec = pendulum("ppo", &[("net_arch", list(&[1536.0, 1536.0]))], 100_000);
     let id = start(&mut client, spec).await;
     tokio::time::sleep(Duration::from_millis(50)).await;
     let (job, took) = stop_timed(&mut client, &id).await;
@@ -230,18 +210,15 @@ async fn a_stop_during_a_long_evaluation_checkpoints_the_untouched_learner() {
     let server = Server::start(dir.path(), &[]);
     let mut client = server.client().await;
     // 1000 episodes of 200 steps through a 1024x1024 actor: tens of seconds.
+    let hyperparams = [
+        ("net_arch", list(&[1024.0, 1024.0])),
+        ("learning_starts", num(1000.0)),
+        ("buffer_size", num(2000.0)),
+    ];
     let spec = pb::JobSpec {
-        env_id: "Pendulum-v1".into(),
-        algo: "sac".into(),
-        hyperparams: hyper(&[
-            ("net_arch", list(&[1024.0, 1024.0])),
-            ("learning_starts", num(1000.0)),
-            ("buffer_size", num(2000.0)),
-        ]),
-        total_steps: 2000,
         eval_every_steps: 200,
         eval_episodes: 1000,
-        ..Default::default()
+        ..pendulum("sac", &hyperparams, 2000)
     };
     let id = start(&mut client, spec).await;
     wait_for(&mut client, &id, Duration::from_secs(30), |j| {
@@ -495,7 +472,7 @@ async fn a_full_disk_fails_the_running_job_at_once_and_records_it_when_space_ret
     let recorded = tokio::time::timeout(Duration::from_secs(30), async {
         loop {
             // Until then, a stream ends with the store's error after the recorded history.
-            if let Ok(events) = try_stream_all(&mut client, &id).await
+            if let Ok(events) = try_stream_all(&mut client, &id, 0).await
                 && let Some(pb::metric_event::Event::StateChange(s)) =
                     events.last().and_then(|e| e.event.clone())
                 && s.state == pb::JobState::Failed as i32

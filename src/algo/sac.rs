@@ -633,10 +633,9 @@ impl Sac {
             learner.value_opt = Some(Adam::load(c, "value_opt")?);
         }
         learner.actor_opt = Adam::load(c, "actor_opt")?;
-        let [q1, q2]: [Adam; 2] = Adam::load_all(c, "critic_opts", 2)?
+        learner.critic_opts = Adam::load_all(c, "critic_opts", 2)?
             .try_into()
             .map_err(|_| LearnError::bad_checkpoint("critic_opts: expected 2 states"))?;
-        learner.critic_opts = [q1, q2];
         learner.ent_coef_opt = Adam::load(c, "ent_coef_opt")?;
         learner.log_ent_coef = c.meta("log_ent_coef")?;
         learner.collector.restore(c)?;

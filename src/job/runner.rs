@@ -228,15 +228,8 @@ fn run_job(
         Err(e) => return Err(JobError::io(&ckpt, e)),
     };
     let Some(mut learner) = made else {
-        return Ok(match job.stop_request() {
-            StopRequest::Shutdown => End::Shutdown,
-            StopRequest::User | StopRequest::None => End::Stopped(format!(
-                "stopped by request while its learner was being built, which outlasted the \
-                 {} s grace; the training state is the checkpoint at step {}",
-                STOP_GRACE.as_secs_f64(),
-                record.checkpoint_step
-            )),
-        });
+        let while_building = (" while its learner was being built", "the build");
+        return Ok(cut_short(job, while_building, record.checkpoint_step));
     };
     if restored {
         running(format!(
@@ -374,15 +367,22 @@ fn abandon(
     best_dirty: &mut bool,
 ) -> Result<End, JobError> {
     save_policies(shared, job, best_dirty)?;
-    Ok(match job.stop_request() {
+    let in_a_unit = ("", "the unit in progress");
+    Ok(cut_short(job, in_a_unit, seen.checkpoint_step))
+}
+
+/// How a run ends when a stop outlasted the grace and the work in progress was given up:
+/// `(when, what)` say where the stop fell and what was abandoned. A shutdown leaves the job
+/// RUNNING; a user stop ends it STOPPED with the checkpoint it has, at `checkpoint_step`.
+fn cut_short(job: &JobHandle, (when, what): (&str, &str), checkpoint_step: u64) -> End {
+    match job.stop_request() {
         StopRequest::Shutdown => End::Shutdown,
         StopRequest::User | StopRequest::None => End::Stopped(format!(
-            "stopped by request; the unit in progress outlasted the {} s grace and was \
-             abandoned, so the training state is the checkpoint at step {}",
-            STOP_GRACE.as_secs_f64(),
-            seen.checkpoint_step
+            "stopped by request{when}; {what} outlasted the {} s grace and was abandoned, so \
+             the training state is the checkpoint at step {checkpoint_step}",
+            STOP_GRACE.as_secs_f64()
         )),
-    })
+    }
 }
 
 /// Writes the served policies published so far (the best one only when it changed).

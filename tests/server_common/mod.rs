@@ -148,20 +148,28 @@ pub async fn stream_all(
     job_id: &str,
     from_episode: u64,
 ) -> Vec<pb::MetricEvent> {
-    let mut stream = client
-        .stream_metrics(pb::StreamMetricsRequest {
-            job_id: job_id.into(),
-            from_episode,
-            after_sequence: 0,
-        })
+    try_stream_all(client, job_id, from_episode)
         .await
         .expect("stream")
-        .into_inner();
+}
+
+/// [`stream_all`], or the status the stream ended with.
+pub async fn try_stream_all(
+    client: &mut DojoServiceClient<Channel>,
+    job_id: &str,
+    from_episode: u64,
+) -> Result<Vec<pb::MetricEvent>, tonic::Status> {
+    let request = pb::StreamMetricsRequest {
+        job_id: job_id.into(),
+        from_episode,
+        after_sequence: 0,
+    };
+    let mut stream = client.stream_metrics(request).await?.into_inner();
     let mut out = Vec::new();
-    while let Some(e) = stream.message().await.expect("stream message") {
+    while let Some(e) = stream.message().await? {
         out.push(e);
     }
-    out
+    Ok(out)
 }
 
 /// The episode events among `events`.
