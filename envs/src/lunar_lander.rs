@@ -198,10 +198,17 @@ const LANDER: Group = Group::GROUP_2;
 /// Leg `k` (0 = Gymnasium's `legs[0]`) has `i = -1` or `+1` in Gymnasium's formulas.
 const LEG_SIGNS: [f32; 2] = [-1.0, 1.0];
 
-/// The joint angle (leg relative to hull) at which leg `i`'s motor holds it: 0.4 for the
-/// `i = -1` leg, whose limits are [0.4, 0.9], and -0.4 for the other, limited to [-0.9, -0.4].
+/// Box2D's joint reference angle for leg `i`: pybox2d's `revoluteJointDef` takes it from the
+/// bodies' angles at creation, hull 0 and leg `0.05 i`, so Box2D's joint angle is the leg's
+/// angle relative to the hull minus `0.05 i` (measured: `GetReferenceAngle()` is -0.05 for
+/// `legs[0]` and +0.05 for `legs[1]`; the landed legs rest at relative angles -+0.347).
+const LEG_REFERENCE_ANGLE: f32 = 0.05;
+
+/// The angle of leg `i` relative to the hull at which its motor holds it: Box2D's limit 0.4
+/// (the `i = -1` leg is limited to [0.4, 0.9], the other to [-0.9, -0.4]) plus the reference
+/// angle, so 0.35 and -0.35. rapier's revolute coordinate is the plain relative angle.
 fn inner_limit(i: f32) -> f32 {
-    -0.4 * i
+    -(0.4 - LEG_REFERENCE_ANGLE) * i
 }
 
 /// One lander in its own rapier world, with the task state Gymnasium keeps on the env.

@@ -412,3 +412,35 @@ fn free_flight_follows_gravity_and_engine_impulses() {
         "mean {mean}, expected {expected}"
     );
 }
+
+/// Where Gymnasium's heuristic leaves the landed lander: measured on Gymnasium 1.4 (Box2D, 30
+/// seeds), the hull comes to rest 0.0052 +- 0.0025 m below the observation's zero height
+/// (s1 * H / 2) and level (angle -0.0003 +- 0.0033), its legs on their inner limits at -+0.347
+/// rad from the hull (Box2D's limit 0.4 minus the joint's reference angle 0.05). Without the
+/// reference angle dojo's legs rested 0.05 rad more folded and the hull 0.080 m low, 0.074 m
+/// nearer the ground than Box2D's.
+#[test]
+fn landed_lander_rests_at_box2d_height() {
+    let mut env = lander();
+    let mut rests = Vec::new();
+    for seed in 0..10 {
+        let mut obs = env
+            .reset(Some(seed), &ResetOptions::default())
+            .unwrap()
+            .to_vec();
+        loop {
+            let step = env.step(&heuristic(&obs)).unwrap();
+            obs.copy_from_slice(step.observation);
+            if step.done() {
+                assert_eq!(step.reward, 100.0, "seed {seed} did not come to rest");
+                break;
+            }
+        }
+        rests.push(f64::from(obs[1]) * 20.0 / 3.0);
+    }
+    let mean = rests.iter().sum::<f64>() / rests.len() as f64;
+    assert!(
+        (-0.05..=0.01).contains(&mean),
+        "rest height {mean} m (Box2D: -0.005 m), {rests:?}"
+    );
+}
