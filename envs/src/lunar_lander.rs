@@ -211,6 +211,19 @@ fn inner_limit(i: f32) -> f32 {
     -(0.4 - LEG_REFERENCE_ANGLE) * i
 }
 
+/// The hull outline's centre of mass relative to Gymnasium's hull body origin, (0, 0.1013) m
+/// as Box2D computes it. dojo's hull body has its origin there (see the module doc).
+fn hull_com() -> Vector {
+    let points: Vec<Vector> = LANDER_POLY
+        .iter()
+        .map(|&(x, y)| Vector::new(x / SCALE, y / SCALE))
+        .collect();
+    SharedShape::convex_hull(&points)
+        .expect("the lander outline is a fixed convex hexagon")
+        .mass_properties(1.0)
+        .local_com
+}
+
 /// One lander in its own rapier world, with the task state Gymnasium keeps on the env.
 struct Lander {
     world: PhysicsWorld,
@@ -220,6 +233,8 @@ struct Lander {
     joint: MultibodyJointHandle,
     /// Each leg's link index in the multibody.
     leg_links: [usize; 2],
+    /// [`hull_com`], the offset from Gymnasium's hull origin to dojo's.
+    com: Vector,
     hull_collider: ColliderHandle,
     leg_colliders: [ColliderHandle; 2],
     terrain: [ColliderHandle; CHUNKS - 1],
@@ -331,16 +346,19 @@ impl Lander {
             )
         });
 
+        // The hull body's origin is its centre of mass (see `hull_com`): the outline and the
+        // leg joints' hull anchors are given relative to it.
+        let com = hull_com();
         let hull_points: Vec<Vector> = LANDER_POLY
             .iter()
-            .map(|&(x, y)| Vector::new(x / SCALE, y / SCALE))
+            .map(|&(x, y)| Vector::new(x / SCALE, y / SCALE) - com)
             .collect();
         let hull_shape = ColliderBuilder::convex_hull(&hull_points)
             .expect("the lander outline is a fixed convex hexagon");
         // The multibody's root pose is this insertion pose; `place` moves it for each episode.
         let (hull, hull_collider) = world.insert(
             RigidBodyBuilder::dynamic()
-                .translation(Vector::new(W / 2.0, H))
+                .translation(Vector::new(W / 2.0, H) + com)
                 .can_sleep(false),
             hull_shape
                 .density(5.0)
@@ -372,7 +390,7 @@ impl Lander {
                 [outer, inner + BACKSTOP]
             };
             let joint = RevoluteJointBuilder::new()
-                .local_anchor1(Vector::ZERO)
+                .local_anchor1(-com)
                 .local_anchor2(Vector::new(i * LEG_AWAY / SCALE, LEG_DOWN / SCALE))
                 .motor_velocity(LEG_MOTOR_SPEED * i, MOTOR_GAIN)
                 .motor_max_force(LEG_SPRING_TORQUE)
@@ -400,6 +418,7 @@ impl Lander {
             legs,
             joint,
             leg_links,
+            com,
             hull_collider,
             leg_colliders,
             terrain,
@@ -459,7 +478,7 @@ impl Lander {
         self.place();
     }
 
-    /// Puts the lander at its start: hull at (W/2, H), level and still, each leg on its inner
+    /// Puts the lander at its start: hull (Gymnasium's body origin) at (W/2, H), level and still, each leg on its inner
     /// limit, where its motor holds it.
     fn place(&mut self) {
         let (mb, _) = self
@@ -469,7 +488,14 @@ impl Lander {
             .expect("the lander's joints live in its world");
         // The hull's free-joint coordinates are its world x, y and accumulated angle.
         let root = mb.root().joint().coords();
-        let mut disp = [W / 2.0 - root[0], H - root[1], -root[2], 0.0, 0.0];
+        let com = self.com;
+        let mut disp = [
+            W / 2.0 + com.x - root[0],
+            H + com.y - root[1],
+            -root[2],
+            0.0,
+            0.0,
+        ];
         for (k, i) in LEG_SIGNS.into_iter().enumerate() {
             let link = mb.link(self.leg_links[k]).expect("each leg has a link");
             disp[link.assembly_id()] = inner_limit(i) - link.joint().coords()[2];
@@ -523,32 +549,37 @@ impl Lander {
         self.multibody().root().joint().coords()[2]
     }
 
+    /// Gymnasium's hull position: the Box2D body origin, [`hull_com`] below dojo's hull origin
+    /// (the centre of mass) in the hull's frame.
+    fn origin(&self) -> Vector {
+        *self.world.bodies[self.hull].position() * -self.com
+    }
+
     /// Velocity of the centre of mass and angular velocity of the hull and of each leg, from
-    /// the multibody's generalized velocities.
+    /// the multibody's generalized velocities (rapier writes a multibody's velocities back to
+    /// its bodies before the last substep's solve, so `RigidBody::linvel` lags a substep).
     ///
-    /// rapier writes a multibody's velocities back to its bodies before the last substep's
-    /// solve, so `RigidBody::linvel` lags a substep behind; and for the root it holds the
-    /// velocity of the body's origin (the free joint's coordinates), not of its centre of mass.
+    /// The root's generalized velocity is the velocity of the hull's origin, which is its
+    /// centre of mass: Box2D's `linearVelocity`, which Gymnasium observes.
     fn velocities(&self) -> [(Vector, f32); 3] {
         let mb = self.multibody();
         let gv = mb.generalized_velocity();
         let (v, w) = (Vector::new(gv[0], gv[1]), gv[2]);
         let bodies = &self.world.bodies;
-        let origin = bodies[self.hull].translation();
-        // Velocity of a point at `r` from the hull origin on a body turning at `omega` about it.
-        let at = |r: Vector, omega: f32| v + Vector::new(-omega * r.y, omega * r.x);
-        let hull_com = bodies[self.hull].center_of_mass() - origin;
-        let mut out = [(at(hull_com, w), w); 3];
+        let hull = bodies[self.hull].translation();
+        // The legs' joints sit on Gymnasium's hull origin.
+        let joint = self.origin();
+        // The velocity change across `r` on a body turning at `omega`.
+        let cross = |omega: f32, r: Vector| Vector::new(-omega * r.y, omega * r.x);
+        let at_joint = v + cross(w, joint - hull);
+        let mut out = [(v, w); 3];
         for (k, slot) in out[1..].iter_mut().enumerate() {
             let dof = mb
                 .link(self.leg_links[k])
                 .map_or(0, |link| link.assembly_id());
-            // Each leg turns about its joint, which sits on the hull origin.
             let omega = w + gv[dof];
-            *slot = (
-                at(bodies[self.legs[k]].center_of_mass() - origin, omega),
-                omega,
-            );
+            let r = bodies[self.legs[k]].center_of_mass() - joint;
+            *slot = (at_joint + cross(omega, r), omega);
         }
         out
     }
@@ -558,6 +589,8 @@ impl Lander {
     fn push(&mut self, config: &Config, action: &[f32], rng: &mut EnvRng) -> (f32, f32) {
         self.drive_legs();
         let (sin, cos) = self.angle().sin_cos();
+        // The engines' points are given from Gymnasium's hull position.
+        let pos = self.origin();
         let hull = &mut self.world.bodies[self.hull];
         // rapier keeps user forces until they are reset; Box2D clears them after each step.
         hull.reset_forces(false);
@@ -581,7 +614,6 @@ impl Lander {
         // Drawn every step, whether an engine fires or not, as Gymnasium does.
         let d0 = rng.random_range(-1.0f32..1.0) / SCALE;
         let d1 = rng.random_range(-1.0f32..1.0) / SCALE;
-        let pos = hull.translation();
 
         let mut m_power = 0.0;
         if a0 > 0.0 {
@@ -646,7 +678,7 @@ impl Lander {
         };
         let asleep = self.still_for >= TIME_TO_SLEEP;
 
-        let pos = self.world.bodies[self.hull].translation();
+        let pos = self.origin();
         let (w2, h2, fps) = (f64::from(W / 2.0), f64::from(H / 2.0), f64::from(FPS));
         let helipad_y = f64::from(H / 4.0);
         let s = [
