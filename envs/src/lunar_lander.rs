@@ -40,23 +40,42 @@
 //!   acts on the joint angle with its exact effective mass and holds at once (0.300 rad/s under
 //!   the same load). Contacts, motors and limits all work on multibodies, and the free-floating
 //!   hull is the multibody's root.
+//! - **The hull body's origin is its centre of mass**, (0, 0.1013) m above Gymnasium's hull
+//!   origin. rapier integrates a multibody root's free-joint coordinates (the body origin) with
+//!   the root's velocity, which its dynamics treat as the centre of mass's, so with Box2D's
+//!   origin a turning hull translated about the origin: a full side engine kicked it 0.0597
+//!   m/s sideways (Box2D 0.0483, and 0.0503 the other way; now 0.0496, spin -0.0995 rad/s vs
+//!   Box2D -0.0973). The observation, the shaping and the engines' points use Gymnasium's
+//!   origin ([`Lander::origin`]); the observed velocity is the centre of mass's, Box2D's
+//!   `linearVelocity`, which Gymnasium observes.
 //! - **The inner stop is a servo.** Box2D's motor drives each leg into its inner limit at
 //!   0.3 rad/s. rapier's limit constraint only acts once the limit is crossed and its motor aims
-//!   at the limit within one substep; with the legs' contacts that loop rings: the landed
-//!   lander rocks at 0.4 rad/s and never sleeps (4 substeps with 1, 3, 5 or 7 inner
-//!   iterations; 8 or more would be needed). So the motor's target speed is set every step to
+//!   at the limit within one substep; so the motor's target speed is set every step to
 //!   0.3 rad/s towards the inner limit, slowed to close only [`STOP_GAIN`] of the remaining gap
-//!   per step (a Baumgarte-style correction, as Box2D's position solver makes), still capped at
-//!   40 N m; rapier's own limit stays as a hard backstop [`BACKSTOP`] rad behind it, and at the
-//!   outer limit.
-//! - **3 substeps** (`num_solver_iterations`; rapier's default is 4) and one inner iteration:
-//!   the servo rests reliably for gains 0.05 to 0.2 with 3 substeps but only up to about 0.15
-//!   with 2, so 3 keeps a factor of two of margin around the gain 0.1. 800,000 random-policy
-//!   steps take 7.3 s of CPU with 3 substeps, 8.9 s with 4 (which land the same 99 of 100) and
-//!   5.9 s with 2.
-//! - **One world per copy.** A lander steps at about 110,000 steps/s (random policy with its
-//!   resets, or whole heuristic episodes) alone and the same per copy in a batch of 16 or 64,
-//!   above EnvPool's 71,000 per core. An empty rapier world steps in 0.17 us, so sharing one
+//!   per step, still capped at 40 N m; rapier's own limit stays as a hard backstop [`BACKSTOP`]
+//!   rad behind it, and at the outer limit. With the gain 1 a leg folded by a touchdown returns
+//!   at Box2D's 0.3 rad/s and stops on the stop; a gain of 0.1 (the earlier setting, needed at
+//!   3 substeps) returned it exponentially over some 30 steps, so the hull kept rising above
+//!   Box2D's 0.01 m/s sleep tolerance.
+//! - **16 substeps** (`num_solver_iterations`; rapier's default is 4) and one inner iteration.
+//!   The light legs (0.07 kg, 0.9 m from their joints) between the 4.8 kg hull and the ground
+//!   make the contact and motor solve converge slowly; unconverged, a landed lander rang on its
+//!   legs (about 5 Hz) and every engine firing kept it above the sleep tolerances for 9-34
+//!   steps (Box2D: 1-6). Measured with `examples/lunar_probe.rs` against Gymnasium 1.4 (40
+//!   heuristic landings, then SAC-like noise a0 ~ N(-0.5, 0.3), a1 ~ N(0, 0.3) for up to 500
+//!   steps): +100 in 5% at 3 substeps (gain 0.1), 55-62% at 8 (gain 1), 45% at 10, 92.5% at
+//!   12 (median 173 steps), 100% at 14 (median 110) and 100% at 16 (median 96; Box2D 97.5%,
+//!   97). Inner iterations help much less than substeps (3 substeps x 8 iterations: 30%), and
+//!   the gain 1 at fewer than 8 substeps does not rest at all. At 16: zero-action rest after
+//!   landing median 47 steps (Box2D 46), main-only noise 100% / 76 (100% / 65), side-only 100%
+//!   / 71 (100% / 68), a pulse 22 steps after landing ends the episode after 29-35 steps
+//!   (Box2D 22-32), rest height -0.027 m and tilt -0.0001 rad (Box2D -0.005, -0.0003), the
+//!   heuristic 50/50 landed, return 282.9 (Box2D 284.5). The cost: about 3.5x the CPU of 3
+//!   substeps (17,000 against 55,000 steps/s on this shared machine).
+//! - **One world per copy.** At 3 substeps a lander stepped at about 110,000 steps/s (random
+//!   policy with its resets, or whole heuristic episodes) alone and the same per copy in a
+//!   batch of 16 or 64, above EnvPool's 71,000 per core; 16 substeps cost about 3.5x. An empty
+//!   rapier world steps in 0.17 us, so sharing one
 //!   would save little of the 9 us a lander costs, while apart worlds keep coordinates small
 //!   (a shared world's f32 offsets would blur the 0.1 mm steps the sleep rule measures), keep
 //!   copies independent, and make Gymnasium's reset (a no-op step of the reset copy alone)
@@ -126,9 +145,9 @@ const ANGULAR_SLEEP_TOLERANCE: f32 = 2.0 / 180.0 * std::f32::consts::PI;
 const TIME_TO_SLEEP: f32 = 0.5;
 
 /// rapier substeps per 1/50 s step (see the module doc for the measurements).
-const SOLVER_ITERATIONS: usize = 3;
+const SOLVER_ITERATIONS: usize = 16;
 /// Fraction of a leg's remaining gap to its inner limit that the motor closes per step.
-pub const STOP_GAIN: f32 = 0.1;
+pub const STOP_GAIN: f32 = 1.0;
 /// How far behind the inner limit rapier's hard limit sits (rad).
 pub const BACKSTOP: f32 = 0.1;
 /// Velocity-motor gain: large enough that rapier's motor is, like Box2D's, a hard velocity

@@ -444,3 +444,131 @@ fn landed_lander_rests_at_box2d_height() {
         "rest height {mean} m (Box2D: -0.005 m), {rests:?}"
     );
 }
+
+/// Gymnasium's heuristic down to both legs on the ground, then `quiet` steps with the engines
+/// off; `None` if the episode ended first.
+fn land(env: &mut dyn Env, seed: u64, quiet: usize) -> Option<()> {
+    let mut obs = env
+        .reset(Some(seed), &ResetOptions::default())
+        .unwrap()
+        .to_vec();
+    while obs[6] == 0.0 || obs[7] == 0.0 {
+        let step = env.step(&heuristic(&obs)).unwrap();
+        obs.copy_from_slice(step.observation);
+        if step.done() {
+            return None;
+        }
+    }
+    for _ in 0..quiet {
+        if env.step(&[0.0, 0.0]).unwrap().done() {
+            return None;
+        }
+    }
+    Some(())
+}
+
+/// A standard normal draw (Box-Muller).
+fn normal(rng: &mut EnvRng) -> f32 {
+    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+    let u2: f32 = rng.random_range(0.0..1.0);
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+/// A landed lander must fall asleep (+100) under the action noise of a SAC policy that has
+/// learned "main off, no side": a0 ~ N(-0.5, 0.3), a1 ~ N(0, 0.3), so the main engine fires on
+/// 4.8% of steps and a side engine on 9.6%. Gymnasium 1.4 (Box2D, 40 landings): 97.5% end +100
+/// within 500 steps, median 97 steps. dojo's servo legs at 3 substeps rang after every firing:
+/// 5% (median 146), so SAC learned to hover instead of landing.
+#[test]
+fn landed_lander_sleeps_under_sac_like_noise() {
+    let mut env = lander();
+    let mut rng = EnvRng::seed_from_u64(123);
+    let (mut landed, mut plus) = (0, 0);
+    for seed in 0..20 {
+        if land(env.as_mut(), seed, 0).is_none() {
+            continue;
+        }
+        landed += 1;
+        for _ in 0..500 {
+            let a0 = (-0.5 + 0.3 * normal(&mut rng)).clamp(-1.0, 1.0);
+            let a1 = (0.3 * normal(&mut rng)).clamp(-1.0, 1.0);
+            let step = env.step(&[a0, a1]).unwrap();
+            if step.done() {
+                plus += usize::from(step.terminated && step.reward == 100.0);
+                break;
+            }
+        }
+    }
+    let fraction = plus as f64 / f64::from(landed);
+    assert!(landed >= 18, "only {landed} of 20 seeds landed");
+    assert!(
+        fraction >= 0.85,
+        "{plus} of {landed} noisy landings ended +100 (Box2D: 97.5%)"
+    );
+}
+
+/// One engine pulse on a landed lander, then quiet: Gymnasium 1.4 (Box2D, 20 landings, the
+/// pulse 22 steps after both legs touch) ends the episode +100 after 22.4 (no pulse), 28.1
+/// (main at half throttle), 31.9 (full main) and 29.2 (side at 0.75) more steps on average;
+/// dojo at 3 substeps took 46.7, 53.5, 59.7 and 46.5.
+#[test]
+fn landed_lander_settles_after_a_pulse() {
+    let mut env = lander();
+    for (pulse, box2d) in [
+        ([1e-3, 0.0], 28.1),
+        ([1.0, 0.0], 31.9),
+        ([-1.0, 0.75], 29.2),
+    ] {
+        let mut ends = Vec::new();
+        for seed in 0..8 {
+            if land(env.as_mut(), seed, 22).is_none() {
+                continue;
+            }
+            let mut step_count = 0;
+            let mut action = pulse;
+            loop {
+                let step = env.step(&action).unwrap();
+                step_count += 1;
+                action = [0.0, 0.0];
+                if step.done() {
+                    assert_eq!(step.reward, 100.0, "seed {seed} pulse {pulse:?}");
+                    break;
+                }
+            }
+            ends.push(f64::from(step_count));
+        }
+        let mean = ends.iter().sum::<f64>() / ends.len() as f64;
+        assert!(
+            ends.len() >= 6 && mean < box2d + 10.0,
+            "pulse {pulse:?}: {mean} steps to sleep (Box2D {box2d}), {ends:?}"
+        );
+    }
+}
+
+/// A side engine at full throttle changes the lander's sideways speed by 0.0483 m/s (Box2D,
+/// mean over 200 flights; 0.0503 for the other side) and its spin by -0.0973 rad/s. Before the
+/// hull's body origin was put at its centre of mass, rapier moved the origin with the velocity
+/// of the centre of mass and the kick read 0.0597 m/s.
+#[test]
+fn side_engine_kick_matches_box2d() {
+    let mut env = lander();
+    let (mut dvx, mut dw) = (0.0, 0.0);
+    let n = 40;
+    for seed in 0..n {
+        let mut prev = env
+            .reset(Some(seed), &ResetOptions::default())
+            .unwrap()
+            .to_vec();
+        for _ in 0..10 {
+            prev = env.step(&[-1.0, 0.0]).unwrap().observation.to_vec();
+        }
+        let coast = env.step(&[-1.0, 0.0]).unwrap().observation.to_vec();
+        let kick = env.step(&[-1.0, 1.0]).unwrap().observation.to_vec();
+        let accel = |a: usize, b: &[f32], c: &[f32]| f64::from(c[a] - b[a]);
+        dvx += 5.0 * (accel(2, &coast, &kick) - accel(2, &prev, &coast));
+        dw += 2.5 * (accel(5, &coast, &kick) - accel(5, &prev, &coast));
+    }
+    let (dvx, dw) = (dvx / f64::from(n as u32), dw / f64::from(n as u32));
+    assert!((0.046..0.052).contains(&dvx), "dvx {dvx} (Box2D 0.0483)");
+    assert!((-0.104..-0.092).contains(&dw), "dw {dw} (Box2D -0.0973)");
+}
