@@ -38,6 +38,10 @@ pub struct EvalMetrics {
     pub mean_return: f64,
     /// Standard deviation of the returns.
     pub std_return: f64,
+    /// Mean episode length in steps (a lander that hovers runs to the time limit); 0 in
+    /// events recorded before dojo measured it.
+    #[serde(default)]
+    pub mean_length: f64,
     /// Fraction of episodes ending within the goal threshold (goal environments only).
     pub success_rate: Option<f64>,
 }

@@ -434,7 +434,7 @@ pub fn evaluate(
     let mut action = scaled.clone();
     let mut seeds = LearnRng::seed_from_u64(seed);
     let mut seen = vec![0.0; env_spec.observation_space.dim()];
-    let (mut returns, mut successes) = (Vec::new(), 0u32);
+    let (mut returns, mut successes, mut steps) = (Vec::new(), 0u32, 0u64);
     for _ in 0..episodes {
         let mut obs = env
             .reset(Some(seeds.next_u64()), &ResetOptions::default())?
@@ -449,6 +449,7 @@ pub fn evaluate(
             policy(&seen, &mut scaled);
             unscale_action(&env_spec.action_space, &scaled, &mut action);
             let step = env.step(&action)?;
+            steps += 1;
             ret += step.reward;
             obs.copy_from_slice(step.observation);
             if step.done() {
@@ -470,6 +471,7 @@ pub fn evaluate(
         episodes,
         mean_return: mean,
         std_return: var.sqrt(),
+        mean_length: steps as f64 / n,
         success_rate: env_spec.goal.as_ref().map(|_| f64::from(successes) / n),
     })
 }

@@ -31,6 +31,10 @@ pub struct TrainArgs {
     /// Deterministic evaluation episodes at the end.
     #[arg(long, default_value_t = 10)]
     eval_episodes: u32,
+    /// Also evaluate whenever training crosses a multiple of this many steps (0: only at the
+    /// end), with `--eval-episodes` episodes, as the zoo's `--eval-freq`.
+    #[arg(long, default_value_t = 0)]
+    eval_every: u64,
     /// Print a log line every this many episodes.
     #[arg(long, default_value_t = 10)]
     log_every: u64,
@@ -102,14 +106,19 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let mut sink = |m: &EpisodeMetrics| {
         sum += m.episode_return;
         if m.episode.is_multiple_of(log_every) {
-            let line = format!(
-                "episode: {}, score: {:.2}, average: {:.2}, avg100: {:.2}, best: {:.2}",
+            let mut line = format!(
+                "episode: {}, score: {:.2}, length: {}, average: {:.2}, avg100: {:.2}, best: {:.2}",
                 m.episode,
                 m.episode_return,
+                m.length,
                 sum / m.episode as f64,
                 m.mean_100,
                 m.best_return
             );
+            for (name, value) in &m.losses {
+                let name = name.strip_prefix("losses/").unwrap_or(name);
+                line.push_str(&format!(", {name}: {value:.4}"));
+            }
             // A hidden bar (output not a terminal) would swallow its println.
             if progress.is_hidden() {
                 eprintln!("{line}");
@@ -121,9 +130,28 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         last = Some(m.clone());
     };
     while learner.total_steps() < steps {
+        let before = learner.total_steps();
         learner.step(&mut sink)?;
-        if learner.total_steps() % 256 == 0 {
-            progress.set_position(learner.total_steps());
+        let now = learner.total_steps();
+        if now % 256 == 0 {
+            progress.set_position(now);
+        }
+        // A unit can take several steps (PPO's rollouts), so evaluate when it crosses a multiple.
+        if args.eval_every > 0 && now / args.eval_every > before / args.eval_every && now < steps {
+            let eval = learner.evaluate(args.eval_episodes, args.seed.wrapping_add(now))?;
+            let line = format!(
+                "evaluation at {now} steps ({:.0} s): {:.2} +- {:.2} over {} episodes, mean length {:.0}",
+                started.elapsed().as_secs_f64(),
+                eval.mean_return,
+                eval.std_return,
+                eval.episodes,
+                eval.mean_length
+            );
+            if progress.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                progress.println(line);
+            }
         }
     }
     progress.finish_and_clear();
