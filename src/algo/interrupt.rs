@@ -53,6 +53,12 @@ impl Interrupt {
         self.deadline_ns.fetch_min(deadline, Ordering::Relaxed);
     }
 
+    /// Withdraws any request, for a learner that runs again (a paused job resumed). Only
+    /// meaningful while no learner checks it.
+    pub fn reset(&self) {
+        self.deadline_ns.store(NEVER, Ordering::Relaxed);
+    }
+
     /// Whether a request was made (whether or not its grace has passed).
     pub fn is_requested(&self) -> bool {
         self.deadline_ns.load(Ordering::Relaxed) != NEVER

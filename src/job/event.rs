@@ -14,6 +14,8 @@ pub enum JobState {
     Pending,
     /// Training on its own thread.
     Running,
+    /// Checkpointed and out of its slot by request, until ResumeJob queues it again.
+    Paused,
     /// Budget spent or stop score reached.
     Succeeded,
     /// Stopped by request.
@@ -24,9 +26,10 @@ pub enum JobState {
 
 impl JobState {
     /// Every state.
-    pub const ALL: [JobState; 5] = [
+    pub const ALL: [JobState; 6] = [
         JobState::Pending,
         JobState::Running,
+        JobState::Paused,
         JobState::Succeeded,
         JobState::Stopped,
         JobState::Failed,
@@ -37,6 +40,7 @@ impl JobState {
         match self {
             JobState::Pending => "PENDING",
             JobState::Running => "RUNNING",
+            JobState::Paused => "PAUSED",
             JobState::Succeeded => "SUCCEEDED",
             JobState::Stopped => "STOPPED",
             JobState::Failed => "FAILED",

@@ -23,6 +23,26 @@ pub(crate) enum StopRequest {
     User = 1,
     /// Server shutdown: checkpoint and exit, staying RUNNING to resume at the next start.
     Shutdown = 2,
+    /// PauseJob: checkpoint and become PAUSED, freeing the slot.
+    Pause = 3,
+}
+
+impl StopRequest {
+    /// Whether `self` may replace `current`: any request replaces none, and a user stop also
+    /// replaces a pause (a stop is final, a pause is not). A shutdown leaves a pause or stop
+    /// under way alone: both already checkpoint and free the slot, and both outlast it.
+    fn overrides(self, current: StopRequest) -> bool {
+        current == StopRequest::None || (self == StopRequest::User && current == StopRequest::Pause)
+    }
+
+    fn from_u8(v: u8) -> StopRequest {
+        match v {
+            0 => StopRequest::None,
+            1 => StopRequest::User,
+            2 => StopRequest::Shutdown,
+            _ => StopRequest::Pause,
+        }
+    }
 }
 
 /// Where a job is, as readers waiting on it see it.
@@ -158,23 +178,28 @@ impl JobHandle {
 
     /// What the runner is asked to do.
     pub fn stop_request(&self) -> StopRequest {
-        match self.stop.load(Ordering::SeqCst) {
-            0 => StopRequest::None,
-            1 => StopRequest::User,
-            _ => StopRequest::Shutdown,
+        StopRequest::from_u8(self.stop.load(Ordering::SeqCst))
+    }
+
+    /// Asks the runner to stop or pause (see [`StopRequest`] for which request wins) and arms
+    /// the interrupt for a unit that outlasts `grace`.
+    pub fn request_stop(&self, request: StopRequest, grace: std::time::Duration) {
+        let replaced = self
+            .stop
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |current| {
+                request
+                    .overrides(StopRequest::from_u8(current))
+                    .then_some(request as u8)
+            });
+        if replaced.is_ok() {
+            self.interrupt.request(grace);
         }
     }
 
-    /// Asks the runner to stop (a user stop already under way stays one) and arms the
-    /// interrupt for a unit that outlasts `grace`.
-    pub fn request_stop(&self, request: StopRequest, grace: std::time::Duration) {
-        let _ = self.stop.compare_exchange(
-            StopRequest::None as u8,
-            request as u8,
-            Ordering::SeqCst,
-            Ordering::SeqCst,
-        );
-        self.interrupt.request(grace);
+    /// Clears a finished pause before the job is queued again, so its next runner trains.
+    pub fn clear_stop(&self) {
+        self.stop.store(StopRequest::None as u8, Ordering::SeqCst);
+        self.interrupt.reset();
     }
 
     /// Publishes a policy for Act and ExportPolicy.

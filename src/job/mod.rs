@@ -275,16 +275,26 @@ impl Manager {
         let record = job.record();
         if record.state.is_terminal() {
             return Err(JobError::FailedPrecondition(format!(
-                "{} already ended {} ({}); only PENDING and RUNNING jobs can be stopped",
+                "{} already ended {} ({}); only PENDING, RUNNING and PAUSED jobs can be stopped",
                 public_id(id),
                 record.state,
                 record.reason
             )));
         }
-        if let Some(pos) = sched.queue.iter().position(|&q| q == id) {
-            sched.queue.remove(pos);
-            drop(sched);
-            let reason = "stopped by request before it ran".to_owned();
+        let waiting = sched.queue.iter().position(|&q| q == id);
+        if waiting.is_some()
+            || (record.state == JobState::Paused && !sched.running.contains_key(&id))
+        {
+            if let Some(pos) = waiting {
+                sched.queue.remove(pos);
+            }
+            // Recorded under the scheduler's lock, so a ResumeJob cannot queue it meanwhile.
+            let reason = if record.state == JobState::Paused {
+                "stopped by request while paused"
+            } else {
+                "stopped by request before it ran"
+            }
+            .to_owned();
             job.emit(
                 &self.shared.store,
                 EventKind::State {
@@ -297,6 +307,7 @@ impl Manager {
                     r.ended_ms = Some(now_ms());
                 },
             )?;
+            drop(sched);
             return Ok(job.record());
         }
         if sched.running.contains_key(&id) {
@@ -317,6 +328,120 @@ impl Manager {
         let mut phase = job.phase();
         // Timing out is not an error: the stop goes on, and the caller reports the job as is.
         let _ = tokio::time::timeout(timeout, phase.wait_for(|p| p.state.is_terminal())).await;
+        Ok(job.record())
+    }
+
+    /// Asks a job to pause. A PENDING job is PAUSED at once; a RUNNING one checkpoints after its
+    /// current unit (or, past [`STOP_GRACE`], keeps the checkpoint it has) and frees its slot
+    /// ([`Manager::wait_settled`] waits for that). A PAUSED job is returned as it is. Blocking:
+    /// it writes to the store.
+    pub fn pause(&self, id: u64) -> Result<JobRecord, JobError> {
+        let job = self.shared.job(id)?;
+        let mut sched = lock(&self.shared.sched);
+        let record = job.record();
+        if record.state.is_terminal() {
+            return Err(JobError::FailedPrecondition(format!(
+                "{} already ended {} ({}); only PENDING and RUNNING jobs can be paused",
+                public_id(id),
+                record.state,
+                record.reason
+            )));
+        }
+        if record.state == JobState::Paused {
+            return Ok(record);
+        }
+        if let Some(pos) = sched.queue.iter().position(|&q| q == id) {
+            sched.queue.remove(pos);
+            let reason = "paused by request before it ran".to_owned();
+            job.emit(
+                &self.shared.store,
+                EventKind::State {
+                    state: JobState::Paused,
+                    reason: reason.clone(),
+                },
+                |r| {
+                    r.state = JobState::Paused;
+                    r.reason = reason;
+                },
+            )?;
+            drop(sched);
+            return Ok(job.record());
+        }
+        if sched.running.contains_key(&id) {
+            job.request_stop(StopRequest::Pause, STOP_GRACE);
+            return Ok(job.record());
+        }
+        Err(JobError::FailedPrecondition(format!(
+            "{} is {} but not scheduled (the server is shutting down)",
+            public_id(id),
+            record.state
+        )))
+    }
+
+    /// Queues a PAUSED job again; its runner restores the checkpoint it paused at. A PENDING
+    /// or RUNNING job is returned as it is, unless a pause of it is still under way. Blocking:
+    /// it writes to the store.
+    pub fn resume(&self, id: u64) -> Result<JobRecord, JobError> {
+        let job = self.shared.job(id)?;
+        let mut sched = lock(&self.shared.sched);
+        let record = job.record();
+        match record.state {
+            JobState::Paused => {}
+            JobState::Pending | JobState::Running if job.stop_request() == StopRequest::Pause => {
+                return Err(JobError::FailedPrecondition(format!(
+                    "{} is still pausing (checkpointing its unit in progress); resume it once \
+                     it is PAUSED",
+                    public_id(id)
+                )));
+            }
+            JobState::Pending | JobState::Running => return Ok(record),
+            ended => {
+                return Err(JobError::FailedPrecondition(format!(
+                    "{} already ended {ended} ({}); only PAUSED jobs can be resumed",
+                    public_id(id),
+                    record.reason
+                )));
+            }
+        }
+        if sched.shutting_down {
+            return Err(JobError::FailedPrecondition(format!(
+                "{} stays PAUSED: the server is shutting down",
+                public_id(id)
+            )));
+        }
+        if sched.queue.len() >= MAX_PENDING {
+            return Err(JobError::ResourceExhausted(format!(
+                "{MAX_PENDING} jobs are already waiting; stop some or wait"
+            )));
+        }
+        let reason = "resumed by request; waiting for a slot".to_owned();
+        job.emit(
+            &self.shared.store,
+            EventKind::State {
+                state: JobState::Pending,
+                reason: reason.clone(),
+            },
+            |r| {
+                r.state = JobState::Pending;
+                r.reason = reason;
+            },
+        )?;
+        // The pause's runner may not have freed its slot yet; `schedule` starts the job only
+        // once it has.
+        job.clear_stop();
+        sched.queue.push_back(id);
+        drop(sched);
+        self.shared.schedule();
+        Ok(job.record())
+    }
+
+    /// Waits until job `id` is PAUSED or has ended, or `timeout`; then its record.
+    pub async fn wait_settled(&self, id: u64, timeout: Duration) -> Result<JobRecord, JobError> {
+        let job = self.shared.job(id)?;
+        let mut phase = job.phase();
+        // Timing out is not an error: the pause goes on, and the caller reports the job as is.
+        let settled = |p: &handle::Phase| p.state.is_terminal() || p.state == JobState::Paused;
+        let _ = tokio::time::timeout(timeout, phase.wait_for(settled)).await;
         Ok(job.record())
     }
 
@@ -491,6 +616,10 @@ impl Shared {
                 sched.queue.pop_front();
                 continue;
             };
+            // Resumed while its pause's runner was still finishing: `finished` schedules again.
+            if sched.running.contains_key(&id) {
+                break;
+            }
             let bytes = job.record().memory_bytes;
             let used: u64 = sched.running.values().map(|(_, b)| b).sum();
             if !sched.running.is_empty() && used + bytes > self.limits.memory_bytes {
@@ -514,9 +643,35 @@ impl Shared {
         }
     }
 
-    /// Called by a runner thread once its job no longer trains, to free its slot.
+    /// Called by a runner thread once its job no longer trains, to free its slot. A StopJob
+    /// that arrived while the runner was already recording a pause is carried out here.
     fn finished(self: &Arc<Self>, id: u64) {
-        lock(&self.sched).running.remove(&id);
+        let mut sched = lock(&self.sched);
+        sched.running.remove(&id);
+        if let Ok(job) = self.job(id)
+            && job.stop_request() == StopRequest::User
+            && job.record().state == JobState::Paused
+            && !sched.queue.contains(&id)
+        {
+            let reason = "stopped by request while it was pausing".to_owned();
+            let stopped = job.emit(
+                &self.store,
+                EventKind::State {
+                    state: JobState::Stopped,
+                    reason: reason.clone(),
+                },
+                |r| {
+                    r.state = JobState::Stopped;
+                    r.reason = reason;
+                    r.ended_ms = Some(now_ms());
+                },
+            );
+            // The job stays PAUSED, which a second StopJob ends.
+            if let Err(e) = stopped {
+                eprintln!("dojo: {}: cannot record its stop: {e}", public_id(id));
+            }
+        }
+        drop(sched);
         self.schedule();
     }
 }

@@ -22,6 +22,8 @@ enum End {
     Succeeded(String),
     /// Stopped by request, with the reason.
     Stopped(String),
+    /// Paused by request, with the reason: checkpointed, out of its slot, not ended.
+    Paused(String),
     /// The server is shutting down: the job stays RUNNING and resumes at the next start.
     Shutdown,
 }
@@ -59,13 +61,14 @@ pub(super) fn run(shared: Arc<Shared>, job: Arc<JobHandle>) {
     let (state, reason) = match outcome {
         Ok(End::Succeeded(reason)) => (JobState::Succeeded, reason),
         Ok(End::Stopped(reason)) => (JobState::Stopped, reason),
+        Ok(End::Paused(reason)) => (JobState::Paused, reason),
         Ok(End::Shutdown) => return release(),
         Err(e) => (JobState::Failed, e.to_string()),
     };
     record_end(&shared, &job, state, reason, release);
 }
 
-/// Records the job's end. When the store refuses (a full disk), the job ends FAILED in memory
+/// Records the job's end (or its pause). When the store refuses (a full disk), the job ends FAILED in memory
 /// at once, for GetJob and every stream, its slot is freed, and this thread keeps trying to
 /// record the end until the store takes it or the server shuts down (the job then stays
 /// RUNNING in the store and resumes from its checkpoint at the next start).
@@ -76,6 +79,9 @@ fn record_end(
     reason: String,
     release: impl FnOnce(),
 ) {
+    // The steps of the units since the last episode, so the stored record shows what GetJob
+    // showed before the end (and a restart does not seem to lose steps).
+    let live = job.live_steps.load(Ordering::Relaxed);
     let end = |state: JobState, reason: String| {
         job.emit(
             &shared.store,
@@ -86,7 +92,10 @@ fn record_end(
             |r| {
                 r.state = state;
                 r.reason = reason;
-                r.ended_ms = Some(now_ms());
+                r.steps_done = r.steps_done.max(live);
+                if state.is_terminal() {
+                    r.ended_ms = Some(now_ms());
+                }
             },
         )
     };
@@ -302,6 +311,10 @@ fn run_job(
                 checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
                 return Ok(End::Shutdown);
             }
+            StopRequest::Pause => {
+                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+                return Ok(End::Paused(format!("paused by request at step {t}")));
+            }
         }
         if t >= spec.total_steps {
             checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
@@ -373,15 +386,20 @@ fn abandon(
 
 /// How a run ends when a stop outlasted the grace and the work in progress was given up:
 /// `(when, what)` say where the stop fell and what was abandoned. A shutdown leaves the job
-/// RUNNING; a user stop ends it STOPPED with the checkpoint it has, at `checkpoint_step`.
+/// RUNNING; a user stop ends it STOPPED and a pause makes it PAUSED, with the checkpoint it
+/// has, at `checkpoint_step` (a resumed job continues from there).
 fn cut_short(job: &JobHandle, (when, what): (&str, &str), checkpoint_step: u64) -> End {
-    match job.stop_request() {
-        StopRequest::Shutdown => End::Shutdown,
-        StopRequest::User | StopRequest::None => End::Stopped(format!(
-            "stopped by request{when}; {what} outlasted the {} s grace and was abandoned, so \
+    let abandoned = |how: &str| {
+        format!(
+            "{how} by request{when}; {what} outlasted the {} s grace and was abandoned, so \
              the training state is the checkpoint at step {checkpoint_step}",
             STOP_GRACE.as_secs_f64()
-        )),
+        )
+    };
+    match job.stop_request() {
+        StopRequest::Shutdown => End::Shutdown,
+        StopRequest::Pause => End::Paused(abandoned("paused")),
+        StopRequest::User | StopRequest::None => End::Stopped(abandoned("stopped")),
     }
 }
 

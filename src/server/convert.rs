@@ -193,6 +193,7 @@ pub fn state_to_proto(s: JobState) -> pb::JobState {
     match s {
         JobState::Pending => pb::JobState::Pending,
         JobState::Running => pb::JobState::Running,
+        JobState::Paused => pb::JobState::Paused,
         JobState::Succeeded => pb::JobState::Succeeded,
         JobState::Stopped => pb::JobState::Stopped,
         JobState::Failed => pb::JobState::Failed,
@@ -208,9 +209,10 @@ pub fn state_filter(raw: i32) -> Result<Option<JobState>, JobError> {
         Ok(pb::JobState::Succeeded) => Ok(Some(JobState::Succeeded)),
         Ok(pb::JobState::Stopped) => Ok(Some(JobState::Stopped)),
         Ok(pb::JobState::Failed) => Ok(Some(JobState::Failed)),
+        Ok(pb::JobState::Paused) => Ok(Some(JobState::Paused)),
         Err(_) => Err(JobError::invalid(
             "state",
-            format!("{raw} is not a JobState; allowed: 0 (any) to 5"),
+            format!("{raw} is not a JobState; allowed: 0 (any) to 6"),
         )),
     }
 }

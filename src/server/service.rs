@@ -6,13 +6,13 @@ use std::time::Duration;
 use tokio_stream::{Stream, StreamExt, wrappers::ReceiverStream};
 use tonic::{Request, Response, Status};
 
-use crate::job::{self, JobError, Manager};
+use crate::job::{self, JobError, JobState, Manager};
 
 use super::pb::{self, dojo_service_server::DojoService};
 use super::{convert, status};
 
-/// How long StopJob waits for a running job to checkpoint and end before it answers with the
-/// job still RUNNING (the stop goes on).
+/// How long StopJob and PauseJob wait for a running job to checkpoint and end or pause before
+/// they answer with the job still RUNNING (the stop or pause goes on).
 const STOP_WAIT: Duration = Duration::from_secs(30);
 
 /// The DojoService implementation over a job [`Manager`].
@@ -124,6 +124,34 @@ impl DojoService for Api {
                 .await
                 .map_err(status)?
         };
+        Ok(Response::new(convert::job(&record)))
+    }
+
+    async fn pause_job(
+        &self,
+        request: Request<pb::PauseJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        let id = job::parse_id(&request.into_inner().job_id, "job_id").map_err(status)?;
+        let manager = self.manager.clone();
+        let record = blocking(move || manager.pause(id)).await?;
+        let record = if record.state == JobState::Running {
+            self.manager
+                .wait_settled(id, STOP_WAIT)
+                .await
+                .map_err(status)?
+        } else {
+            record
+        };
+        Ok(Response::new(convert::job(&record)))
+    }
+
+    async fn resume_job(
+        &self,
+        request: Request<pb::ResumeJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        let id = job::parse_id(&request.into_inner().job_id, "job_id").map_err(status)?;
+        let manager = self.manager.clone();
+        let record = blocking(move || manager.resume(id)).await?;
         Ok(Response::new(convert::job(&record)))
     }
 
