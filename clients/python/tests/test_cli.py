@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from dojo_client import Client, Job
+from dojo_client import Client, Job, JobState
 from dojo_client.cli import main, parse_assignment
 from dojo_client.plot import MEAN_COLOR, RETURN_COLOR
 
@@ -81,6 +81,24 @@ def test_stop(server: DojoServer, client: Client, capsys: pytest.CaptureFixture[
     assert capsys.readouterr().out.strip() == f"{job.job_id} STOPPED: stopped by request"
     # Stopping again is refused by the server: exit 2 with the status code.
     assert main(["--address", server.address, "stop", job.job_id]) == 2
+    assert "FAILED_PRECONDITION" in capsys.readouterr().err
+
+
+def test_pause_and_resume(
+    server: DojoServer, client: Client, capsys: pytest.CaptureFixture[str]
+) -> None:
+    job = long_job(client)
+    a = ["--address", server.address]
+    assert main(a + ["pause", job.job_id]) == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith(f"{job.job_id} PAUSED: paused by request"), line
+    paused = client.get_job(job.job_id)
+    assert paused.state == JobState.PAUSED and not paused.state.ended
+    assert [j.job_id for j in client.list_jobs("paused")] == [job.job_id]
+    assert main(a + ["resume", job.job_id]) == 0
+    assert capsys.readouterr().out.split()[1] in ("PENDING:", "RUNNING:")
+    assert client.stop_job(job.job_id).state == JobState.STOPPED
+    assert main(a + ["resume", job.job_id]) == 2
     assert "FAILED_PRECONDITION" in capsys.readouterr().err
 
 

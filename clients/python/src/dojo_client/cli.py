@@ -115,6 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("stop", help="stop a job (it checkpoints first)")
     st.add_argument("job_id")
 
+    pa = sub.add_parser("pause", help="pause a job (it checkpoints and frees its slot)")
+    pa.add_argument("job_id")
+    re_ = sub.add_parser("resume", help="resume a paused job where it paused")
+    re_.add_argument("job_id")
+
     e = sub.add_parser("export", help="write a job's policy as safetensors + JSON")
     e.add_argument("job_id")
     e.add_argument("path", help="weights file, e.g. policy.safetensors (JSON goes beside it)")
@@ -234,8 +239,9 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             print(json.dumps(_jsonable(client.get_job(args.job_id)), indent=2), file=out)
         elif args.command == "watch":
             return watch(client, args, out)
-        elif args.command == "stop":
-            job = client.stop_job(args.job_id)
+        elif args.command in ("stop", "pause", "resume"):
+            act = {"stop": client.stop_job, "pause": client.pause_job, "resume": client.resume_job}
+            job = act[args.command](args.job_id)
             print(f"{job.job_id} {job.state.value}: {job.reason}", file=out)
         elif args.command == "export":
             exported = client.export_policy(

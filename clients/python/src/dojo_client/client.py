@@ -232,6 +232,23 @@ class Client:
         timeout = None if self.timeout is None else max(self.timeout, 90.0)
         return convert.job(self._call("StopJob", pb.StopJobRequest(job_id=job_id), timeout))
 
+    def pause_job(self, job_id: str) -> Job:
+        """Pauses a RUNNING or PENDING job: it checkpoints, frees its slot and becomes PAUSED.
+
+        Returns the job once PAUSED (or still RUNNING with the pause under way after 30 s); a
+        PAUSED job is returned as it is, an ended one raises FailedPrecondition.
+        """
+        timeout = None if self.timeout is None else max(self.timeout, 90.0)
+        return convert.job(self._call("PauseJob", pb.PauseJobRequest(job_id=job_id), timeout))
+
+    def resume_job(self, job_id: str) -> Job:
+        """Queues a PAUSED job again; it continues from its checkpoint exactly where it paused.
+
+        A PENDING or RUNNING job is returned as it is; an ended one, or one still pausing,
+        raises FailedPrecondition.
+        """
+        return convert.job(self._call("ResumeJob", pb.ResumeJobRequest(job_id=job_id)))
+
     # -- metrics -------------------------------------------------------------------------
 
     def watch(

@@ -27,6 +27,7 @@ from .types import (
 _STATE_NAMES: dict[int, JobState] = {
     pb.JOB_STATE_PENDING: JobState.PENDING,
     pb.JOB_STATE_RUNNING: JobState.RUNNING,
+    pb.JOB_STATE_PAUSED: JobState.PAUSED,
     pb.JOB_STATE_SUCCEEDED: JobState.SUCCEEDED,
     pb.JOB_STATE_STOPPED: JobState.STOPPED,
     pb.JOB_STATE_FAILED: JobState.FAILED,
@@ -34,6 +35,7 @@ _STATE_NAMES: dict[int, JobState] = {
 _STATE_VALUES: dict[JobState, pb.JobState] = {
     JobState.PENDING: pb.JOB_STATE_PENDING,
     JobState.RUNNING: pb.JOB_STATE_RUNNING,
+    JobState.PAUSED: pb.JOB_STATE_PAUSED,
     JobState.SUCCEEDED: pb.JOB_STATE_SUCCEEDED,
     JobState.STOPPED: pb.JOB_STATE_STOPPED,
     JobState.FAILED: pb.JOB_STATE_FAILED,

@@ -13,6 +13,7 @@ class JobState(str, enum.Enum):
 
     PENDING = "PENDING"
     RUNNING = "RUNNING"
+    PAUSED = "PAUSED"
     SUCCEEDED = "SUCCEEDED"
     STOPPED = "STOPPED"
     FAILED = "FAILED"
