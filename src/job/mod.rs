@@ -31,6 +31,7 @@ pub use error::JobError;
 pub use event::{Event, EventKind, JobState, now_ms};
 use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
+pub use runner::{due, eval_seed};
 pub use spec::{
     DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
     Validated, check_names, parse_id, public_id, validate,

@@ -128,8 +128,15 @@ struct Recorded {
 /// a unit ending at `t` crossed one of its multiples since. Units of many steps (PPO's) rarely
 /// land on a multiple, so landing is not the test; and a restart or an interrupted evaluation
 /// leaves one due at the step it resumes at.
-fn due(every: u64, last: u64, t: u64) -> bool {
+pub fn due(every: u64, last: u64, t: u64) -> bool {
     every > 0 && t / every > last / every
+}
+
+/// The seed of the periodic evaluation at step `t` of a job seeded `seed`: a function of the
+/// step, so an evaluation redone after a restart repeats the one it replaces, and public so
+/// that a run outside the server (`dojo bench zoo`) evaluates on the same episodes.
+pub fn eval_seed(seed: u64, t: u64) -> u64 {
+    seed ^ t.rotate_left(32)
 }
 
 /// The learner, made on a thread of its own.
@@ -262,7 +269,7 @@ fn run_job(
         // What the last unit made due. An evaluation an interrupt or a restart left undone
         // runs here, at the step it was due at, so the history matches an uninterrupted run.
         if due(spec.eval_every_steps, seen.eval_step, t) {
-            let seed = spec.seed ^ t.rotate_left(32);
+            let seed = eval_seed(spec.seed, t);
             match learner.evaluate_interruptible(spec.eval_episodes(), seed, &job.interrupt) {
                 Ok(eval) => {
                     seen.eval_step = t;
