@@ -1,8 +1,13 @@
-//! `dojo bench`: the speed figures that are part of the product, as tables or JSON.
+//! `dojo bench`: the speed figures that are part of the product, as tables or JSON, and the
+//! learning results against rl-baselines3-zoo (`dojo bench zoo`).
 
+use std::path::PathBuf;
 use std::time::Duration;
 
+use anyhow::Context;
 use clap::Subcommand;
+use dojo::algo::Algo;
+use dojo::bench::zoo::{self, ZooOptions};
 
 /// What to measure.
 #[derive(Subcommand)]
@@ -32,6 +37,95 @@ pub enum Bench {
         #[arg(long = "threads", default_values_t = [1])]
         threads: Vec<usize>,
     },
+    /// rl-baselines3-zoo's results table: each environment x algorithm at the zoo's budget
+    /// with dojo's zoo preset, over seeds, locally or as jobs on servers; writes a markdown
+    /// table, the curves as CSV and an SVG plot.
+    Zoo(ZooArgs),
+}
+
+/// Arguments of `dojo bench zoo`.
+#[derive(clap::Args)]
+pub struct ZooArgs {
+    /// Only these environments (comma-separated; default: every cell's).
+    #[arg(long, value_delimiter = ',')]
+    envs: Option<Vec<String>>,
+    /// Only these algorithms (comma-separated: ddpg, td3, sac, ppo; default: all).
+    #[arg(long, value_delimiter = ',')]
+    algos: Option<Vec<String>>,
+    /// Seeds of each cell (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    seeds: Vec<u64>,
+    /// Submit the runs as jobs to this `dojo serve` (repeatable, round-robin); without it
+    /// the runs train in this process.
+    #[arg(long = "address", value_name = "URL")]
+    addresses: Vec<String>,
+    /// Runs at a time (per server with --address; default: the cores available here).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Tiny budgets (2,000 off-policy steps, one PPO rollout) with the same output, to check
+    /// the benchmark runs.
+    #[arg(long)]
+    quick: bool,
+    /// The markdown table.
+    #[arg(long, default_value = "docs/benchmark.md")]
+    out: PathBuf,
+    /// Directory of curves.csv, curves.svg and runs.csv.
+    #[arg(long, default_value = "docs/benchmark/")]
+    data: PathBuf,
+}
+
+/// The command line as typed, for the table's header (arguments with spaces quoted).
+fn command_line() -> String {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .map(|a| {
+            if a.contains(char::is_whitespace) {
+                format!("{a:?}")
+            } else {
+                a
+            }
+        })
+        .collect();
+    format!("dojo {}", args.join(" "))
+}
+
+fn zoo(args: ZooArgs) -> anyhow::Result<()> {
+    let algos = args
+        .algos
+        .map(|names| {
+            names
+                .iter()
+                .map(|n| n.parse::<Algo>())
+                .collect::<Result<Vec<_>, _>>()
+        })
+        .transpose()
+        .context("--algos")?;
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let options = ZooOptions {
+        envs: args.envs,
+        algos,
+        seeds: args.seeds,
+        addresses: args.addresses,
+        jobs,
+        quick: args.quick,
+        out: args.out,
+        data: args.data,
+        command: command_line(),
+    };
+    let outcome = zoo::run(&options, &mut std::io::stdout(), &mut std::io::stderr())?;
+    for path in &outcome.written {
+        eprintln!("wrote {}", path.display());
+    }
+    anyhow::ensure!(
+        outcome.failed == 0,
+        "{} of {} runs failed (listed in {})",
+        outcome.failed,
+        outcome.runs,
+        options.out.display()
+    );
+    Ok(())
 }
 
 fn duration(seconds: f64) -> anyhow::Result<Duration> {
@@ -108,6 +202,7 @@ pub fn run(what: Bench) -> anyhow::Result<()> {
                 ppo.steps, ppo.wall_s, ppo.steps_per_sec
             );
         }
+        Bench::Zoo(args) => zoo(args)?,
     }
     Ok(())
 }
