@@ -177,7 +177,7 @@ impl RunPlan {
     /// The full-size run of `cell`, or with `quick` a tiny one of the same shape: 2,000
     /// steps off-policy (learning from step 1,500, so 500 updates; a
     /// buffer of the budget, which a run of the budget never wraps), one rollout of PPO,
-    /// evaluations of 2 episodes every 1,000 steps.
+    /// evaluations of 2 episodes every 1,000 steps (or once, at the end of a shorter run).
     pub fn new(cell: &'static ZooCell, seed: u64, quick: bool) -> Result<RunPlan, ZooError> {
         let full = RunPlan {
             cell,
@@ -209,7 +209,8 @@ impl RunPlan {
         Ok(RunPlan {
             budget,
             hyperparams,
-            eval_every: 1_000,
+            // At least one evaluation in a run shorter than 1,000 steps (CartPole's rollout).
+            eval_every: budget.min(1_000),
             eval_episodes: 2,
             final_episodes: 2,
             ..full

@@ -9,6 +9,7 @@
 //! and, for a seed, the same evaluation figures.
 
 pub mod cells;
+pub mod plot;
 pub mod report;
 pub mod run;
 
@@ -211,7 +212,7 @@ pub fn run(
         (data.join("runs.csv"), report::runs_csv(&finished)),
         (
             data.join("curves.svg"),
-            report::curves_svg(&cells, &finished)?,
+            plot::curves_svg(&cells, &finished)?,
         ),
     ];
     for (path, text) in &files {

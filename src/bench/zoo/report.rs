@@ -4,8 +4,6 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use plotters::prelude::*;
-
 use super::ZooError;
 use super::cells::{RunPlan, Solved, ZooCell};
 use super::run::RunResult;
@@ -265,7 +263,7 @@ pub fn solved_step(solved: Solved, run: &RunResult) -> Option<u64> {
 }
 
 /// `1234567` as `1,234,567`.
-fn thousands(n: u64) -> String {
+pub(super) fn thousands(n: u64) -> String {
     let digits = n.to_string();
     let mut out = String::new();
     for (i, ch) in digits.chars().enumerate() {
@@ -415,126 +413,6 @@ pub fn runs_csv(finished: &[Finished]) -> String {
         );
     }
     csv
-}
-
-/// Sums of evaluation means and their counts, by step.
-type SumsByStep = std::collections::BTreeMap<u64, (f64, u32)>;
-
-/// The mean over seeds of each algorithm's curve on `env`, by step.
-fn mean_curves(env: &str, finished: &[Finished]) -> Vec<(String, Vec<(f64, f64)>)> {
-    let mut algos: Vec<(String, SumsByStep)> = Vec::new();
-    for f in finished.iter().filter(|f| f.plan.cell.env == env) {
-        let Ok(r) = &f.outcome else { continue };
-        let name = f.plan.cell.algo.name().to_owned();
-        let i = match algos.iter().position(|(a, _)| *a == name) {
-            Some(i) => i,
-            None => {
-                algos.push((name, Default::default()));
-                algos.len() - 1
-            }
-        };
-        for p in &r.curve {
-            let e = algos[i].1.entry(p.step).or_insert((0.0, 0));
-            *e = (e.0 + p.mean, e.1 + 1);
-        }
-    }
-    algos
-        .into_iter()
-        .map(|(a, by_step)| {
-            let pts = by_step
-                .into_iter()
-                .map(|(s, (sum, n))| (s as f64, sum / f64::from(n)))
-                .collect();
-            (a, pts)
-        })
-        .collect()
-}
-
-fn algo_color(algo: &str) -> RGBColor {
-    match algo {
-        "sac" => RGBColor(31, 119, 180),
-        "td3" => RGBColor(214, 39, 40),
-        "ddpg" => RGBColor(44, 160, 44),
-        _ => RGBColor(255, 127, 14),
-    }
-}
-
-/// One panel per environment: each algorithm's mean evaluation return over seeds against env
-/// steps, with the solved threshold where it is a return.
-pub fn curves_svg(cells: &[&'static ZooCell], finished: &[Finished]) -> Result<String, ZooError> {
-    let plot = |e: &dyn std::fmt::Display| ZooError::Plot(e.to_string());
-    let mut envs: Vec<&'static ZooCell> = Vec::new();
-    for c in cells {
-        if !envs.iter().any(|e| e.env == c.env) {
-            envs.push(c);
-        }
-    }
-    let cols = envs.len().clamp(1, 2);
-    let rows = envs.len().div_ceil(cols).max(1);
-    let mut svg = String::new();
-    {
-        let size = (560 * cols as u32, 380 * rows as u32);
-        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot(&e))?;
-        for (area, cell) in root.split_evenly((rows, cols)).iter().zip(&envs) {
-            let curves = mean_curves(cell.env, finished);
-            let threshold = match cell.solved_threshold {
-                Solved::Return(r) => Some(r),
-                Solved::Success(_) => None,
-            };
-            let ys = curves.iter().flat_map(|(_, p)| p.iter().map(|(_, y)| *y));
-            let (lo, hi) = ys
-                .chain(threshold)
-                .fold((f64::MAX, f64::MIN), |(lo, hi), y| (lo.min(y), hi.max(y)));
-            let (lo, hi) = if lo <= hi { (lo, hi) } else { (-1.0, 1.0) };
-            let pad = ((hi - lo) * 0.05).max(1.0);
-            let x_max = curves
-                .iter()
-                .flat_map(|(_, p)| p.iter().map(|(x, _)| *x))
-                .fold(1.0, f64::max);
-            let mut chart = ChartBuilder::on(area)
-                .caption(cell.env, ("sans-serif", 18))
-                .margin(12)
-                .x_label_area_size(36)
-                .y_label_area_size(56)
-                .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
-                .map_err(|e| plot(&e))?;
-            chart
-                .configure_mesh()
-                .x_desc("env steps")
-                .y_desc("evaluation mean return")
-                .x_labels(6)
-                .x_label_formatter(&|x| thousands(x.round() as u64))
-                .y_label_formatter(&|y| format!("{y:.0}"))
-                .draw()
-                .map_err(|e| plot(&e))?;
-            if let Some(t) = threshold {
-                let grey = RGBColor(150, 150, 150);
-                chart
-                    .draw_series(LineSeries::new([(0.0, t), (x_max, t)], grey))
-                    .map_err(|e| plot(&e))?
-                    .label(format!("solved ({t})"))
-                    .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], grey));
-            }
-            for (algo, points) in curves {
-                let color = algo_color(&algo);
-                chart
-                    .draw_series(LineSeries::new(points, color.stroke_width(2)))
-                    .map_err(|e| plot(&e))?
-                    .label(algo)
-                    .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
-            }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| plot(&e))?;
-        }
-        root.present().map_err(|e| plot(&e))?;
-    }
-    Ok(svg)
 }
 
 /// Writes `text` to `path` through a temporary file beside it, creating the directory, so an
