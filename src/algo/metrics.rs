@@ -46,6 +46,29 @@ pub struct EvalMetrics {
     pub success_rate: Option<f64>,
 }
 
+impl EvalMetrics {
+    /// The statistics of `returns.len()` evaluation episodes that took `steps` steps in all;
+    /// `successes` is `Some` on goal environments.
+    pub fn from_episodes(
+        total_steps: u64,
+        returns: &[f64],
+        steps: u64,
+        successes: Option<u32>,
+    ) -> Self {
+        let n = returns.len().max(1) as f64;
+        let mean = returns.iter().sum::<f64>() / n;
+        let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n;
+        Self {
+            total_steps,
+            episodes: returns.len() as u32,
+            mean_return: mean,
+            std_return: var.sqrt(),
+            mean_length: steps as f64 / n,
+            success_rate: successes.map(|k| f64::from(k) / n),
+        }
+    }
+}
+
 /// Where a learner sends its metrics.
 pub trait MetricsSink {
     /// Called once per finished training episode.

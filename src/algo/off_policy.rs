@@ -463,17 +463,13 @@ pub fn evaluate(
         }
         returns.push(ret);
     }
-    let n = f64::from(episodes.max(1));
-    let mean = returns.iter().sum::<f64>() / n;
-    let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n;
-    Ok(EvalMetrics {
+    let successes = env_spec.goal.as_ref().map(|_| successes);
+    Ok(EvalMetrics::from_episodes(
         total_steps,
-        episodes,
-        mean_return: mean,
-        std_return: var.sqrt(),
-        mean_length: steps as f64 / n,
-        success_rate: env_spec.goal.as_ref().map(|_| f64::from(successes) / n),
-    })
+        &returns,
+        steps,
+        successes,
+    ))
 }
 
 /// Checks a loss or statistic for divergence.

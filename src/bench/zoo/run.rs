@@ -108,7 +108,7 @@ where
     let mut env = dojo_envs::make(env_id, &Params::new())?;
     let goal = env.spec().goal.clone();
     let mut seeds = LearnRng::seed_from_u64(seed);
-    let (mut returns, mut successes) = (Vec::new(), 0u32);
+    let (mut returns, mut successes, mut steps) = (Vec::new(), 0u32, 0u64);
     for _ in 0..episodes {
         let mut obs = env
             .reset(Some(seeds.next_u64()), &ResetOptions::default())?
@@ -117,6 +117,7 @@ where
         loop {
             let action = act(obs.clone()).await?;
             let step = env.step(&action)?;
+            steps += 1;
             ret += step.reward;
             obs.copy_from_slice(step.observation);
             if step.done() {
@@ -130,16 +131,13 @@ where
         }
         returns.push(ret);
     }
-    let n = f64::from(episodes.max(1));
-    let mean = returns.iter().sum::<f64>() / n;
-    let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n;
-    Ok(EvalMetrics {
+    let successes = goal.map(|_| successes);
+    Ok(EvalMetrics::from_episodes(
         total_steps,
-        episodes,
-        mean_return: mean,
-        std_return: var.sqrt(),
-        success_rate: goal.map(|_| f64::from(successes) / n),
-    })
+        &returns,
+        steps,
+        successes,
+    ))
 }
 
 /// A hyperparameter's JSON value as protobuf.
