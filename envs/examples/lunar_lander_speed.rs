@@ -3,18 +3,35 @@
 //! `cargo run --release -p dojo-envs --example lunar_lander_speed [num_envs ...]`
 //!
 //! Actions are uniform random in [-1, 1]^2 (drawn before timing), so episodes are short and
-//! resets (terrain, the no-op step) are part of the figure, as in EnvPool's benchmark.
+//! resets (terrain, the no-op step) are part of the figure, as in EnvPool's benchmark. Then
+//! whole episodes of Gymnasium's heuristic, which fly down, land and rest (about 200 steps each).
 
 use std::time::Instant;
 
 use dojo_envs::{EnvRng, Params, ResetOptions, make, make_vec};
 use rand::{RngExt, SeedableRng};
 
-const STEPS: usize = 400_000;
+const STEPS: usize = 100_000;
 
 fn actions(n: usize) -> Vec<f32> {
     let mut rng = EnvRng::seed_from_u64(7);
     (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+}
+
+/// Gymnasium's `heuristic` from `box2d/lunar_lander.py`, continuous form.
+fn heuristic(s: &[f32]) -> [f32; 2] {
+    let angle_targ = (s[0] * 0.5 + s[2]).clamp(-0.4, 0.4);
+    let hover_targ = 0.55 * s[0].abs();
+    let mut angle_todo = (angle_targ - s[4]) * 0.5 - s[5];
+    let mut hover_todo = (hover_targ - s[1]) * 0.5 - s[3] * 0.5;
+    if s[6] != 0.0 || s[7] != 0.0 {
+        angle_todo = 0.0;
+        hover_todo = -s[3] * 0.5;
+    }
+    [
+        (hover_todo * 20.0 - 1.0).clamp(-1.0, 1.0),
+        (-angle_todo * 20.0).clamp(-1.0, 1.0),
+    ]
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -32,6 +49,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let single = STEPS as f64 / start.elapsed().as_secs_f64();
     println!("single: {single:.0} steps/s");
+
+    let mut obs = env.reset(Some(1), &ResetOptions::default())?.to_vec();
+    let start = Instant::now();
+    for _ in 0..STEPS / 4 {
+        let step = env.step(&heuristic(&obs))?;
+        let done = step.done();
+        obs.copy_from_slice(step.observation);
+        if done {
+            obs.copy_from_slice(env.reset(None, &ResetOptions::default())?);
+        }
+    }
+    let landing = (STEPS / 4) as f64 / start.elapsed().as_secs_f64();
+    println!("heuristic episodes: {landing:.0} steps/s");
 
     let sizes: Vec<usize> = std::env::args()
         .skip(1)
