@@ -24,8 +24,10 @@
 //! - **Engine impulses** are given to rapier as forces over the step (impulse / dt): the hull is
 //!   part of a multibody, whose velocities rapier derives from joint velocities, so a velocity
 //!   kick on the body would be overwritten. Under rapier's symplectic Euler step this gives the
-//!   same velocity change as Box2D's impulse before its step; the position lags by a third of
-//!   the kick times dt (about 2 mm for a full-throttle main engine).
+//!   same velocity change as Box2D's impulse before its step; at `n` substeps the position lags
+//!   by `(n - 1) / (2 n)` of the kick times dt (3/8 in flight at 4 substeps: about 2.6 mm for a
+//!   full-throttle main engine). Gravity lags the same way: a body falls `a dt^2 (n + 1) / (2 n)`
+//!   per step, Box2D's `a dt^2`.
 //!
 //! Design decisions, each measured (release build, one core of a shared 2-core machine; the
 //! heuristic is Gymnasium's, over seeds 0..100):
@@ -57,7 +59,8 @@
 //!   at Box2D's 0.3 rad/s and stops on the stop; a gain of 0.1 (the earlier setting, needed at
 //!   3 substeps) returned it exponentially over some 30 steps, so the hull kept rising above
 //!   Box2D's 0.01 m/s sleep tolerance.
-//! - **16 substeps** (`num_solver_iterations`; rapier's default is 4) and one inner iteration.
+//! - **16 substeps near the ground** (`num_solver_iterations`; rapier's default is 4) and one
+//!   inner iteration.
 //!   The light legs (0.07 kg, 0.9 m from their joints) between the 4.8 kg hull and the ground
 //!   make the contact and motor solve converge slowly; unconverged, a landed lander rang on its
 //!   legs (about 5 Hz) and every engine firing kept it above the sleep tolerances for 9-34
@@ -71,10 +74,34 @@
 //!   / 71 (100% / 68), a pulse 22 steps after landing ends the episode after 29-35 steps
 //!   (Box2D 22-32), rest height -0.027 m and tilt -0.0001 rad (Box2D -0.005, -0.0003), the
 //!   heuristic 50/50 landed, return 282.9 (Box2D 284.5). The cost: about 3.5x the CPU of 3
-//!   substeps (17,000 against 55,000 steps/s on this shared machine).
+//!   substeps (17,000 against 55,000 steps/s on this shared machine), so only steps that need
+//!   them get them.
+//! - **4 substeps in free flight.** Contacts are only found at the start of a step, so a step
+//!   that starts with no contact solves only the leg motors, which hold at any substep count.
+//!   A step gets 16 while a leg touches, while any part of the lander could come within 0.1 m
+//!   of the terrain during the step (the bottom of the lander's bounding box against the
+//!   highest terrain under its width, less the fastest fall of any point over the step), and
+//!   for the reset step, whose 1000 N push bent the legs at 4 substeps (the servo's return
+//!   then turned the hull by up to 5.5e-3 rad/s; 1.4e-3 at 16). The choice is a function of
+//!   the state, so saved states replay exactly. Over 0.8 s of full main engine with the side
+//!   engines alternating, the flight stays within 1.3 cm and 0.9 cm/s of the 16-substep one,
+//!   six times 16's own distance from 32: the integration's first-order error in `1 / n`, not
+//!   the legs, which stay within 2.3e-4 rad of their stops at either count. In 40 heuristic
+//!   landings and 40 random crashes no step with an active contact was solved at 4. Measured
+//!   against 16 substeps everywhere (probe, 40 landings): SAC-like noise +100 100% / median
+//!   102 (16: 100% / 96), zero action 47 (47), pulse none / main 0.5 / main 1 29 / 33 / 35 (the
+//!   same), rest height -0.027 m (the same), the heuristic 50/50 landed, return 282.9 (282.9);
+//!   steps/s (medians of 7 alternated runs under `taskset -c 1` on this shared machine):
+//!   random policy 19,500 to 46,000 (2.4x; x16 batch 18,800 to 47,300), whole heuristic
+//!   episodes 18,400 to 37,900 (2.1x), whose last quarter, on the ground, still runs at 16.
+//!   Dropping to 8 or 4 substeps on the ground once every body is below the sleep tolerances
+//!   (and no engine fires) does not work: the switch itself jolts the hull above 0.01 m/s, and
+//!   no landing ends +100.
 //! - **One world per copy.** At 3 substeps a lander stepped at about 110,000 steps/s (random
 //!   policy with its resets, or whole heuristic episodes) alone and the same per copy in a
-//!   batch of 16 or 64, above EnvPool's 71,000 per core; 16 substeps cost about 3.5x. An empty
+//!   batch of 16 or 64, above EnvPool's 71,000 per core; 16 substeps everywhere cost about
+//!   3.5x, 16 near the ground and 4 in flight about 1.4x for a random policy and 1.8x for
+//!   heuristic episodes (paired runs against 3 substeps everywhere). An empty
 //!   rapier world steps in 0.17 us, so sharing one
 //!   would save little of the 9 us a lander costs, while apart worlds keep coordinates small
 //!   (a shared world's f32 offsets would blur the 0.1 mm steps the sleep rule measures), keep
@@ -144,8 +171,18 @@ const ANGULAR_SLEEP_TOLERANCE: f32 = 2.0 / 180.0 * std::f32::consts::PI;
 /// Box2D's `b2_timeToSleep` (s).
 const TIME_TO_SLEEP: f32 = 0.5;
 
-/// rapier substeps per 1/50 s step (see the module doc for the measurements).
-const SOLVER_ITERATIONS: usize = 16;
+/// rapier substeps per 1/50 s step while the lander is on or near the ground (see the module
+/// doc for the measurements).
+const CONTACT_SUBSTEPS: usize = 16;
+/// rapier substeps per step in free flight, where only the leg motors are solved.
+const FLIGHT_SUBSTEPS: usize = 4;
+/// Ground clearance (m) below which a step is solved with [`CONTACT_SUBSTEPS`], on top of the
+/// distance the lander can fall in the step: five times rapier's 0.02 m prediction distance,
+/// within which contacts become solver contacts.
+const NEAR_GROUND: f32 = 0.1;
+/// Bound on how far any point of a lander body is from that body's centre of mass (m): the
+/// hull's corners are at most 0.60 m from its centre, a leg's at most 0.28 m.
+const BODY_RADIUS: f32 = 0.7;
 /// Fraction of a leg's remaining gap to its inner limit that the motor closes per step.
 pub const STOP_GAIN: f32 = 1.0;
 /// How far behind the inner limit rapier's hard limit sits (rad).
@@ -208,6 +245,8 @@ struct Config {
     turbulence_power: f64,
     main_engine_power: f32,
     side_engine_power: f32,
+    /// [`FLIGHT_SUBSTEPS`]; a field so tests can compare with [`CONTACT_SUBSTEPS`] everywhere.
+    flight_substeps: usize,
 }
 
 /// Collision groups: the terrain, and the lander's bodies, which touch only the terrain.
@@ -257,6 +296,8 @@ struct Lander {
     hull_collider: ColliderHandle,
     leg_colliders: [ColliderHandle; 2],
     terrain: [ColliderHandle; CHUNKS - 1],
+    /// The terrain's chunk edges, left to right (the segments' end points).
+    ground: [Vector; CHUNKS],
     /// How long every body of the lander has been below the sleep tolerances (s).
     still_for: f32,
     /// The hull has touched the ground this episode (Gymnasium's `game_over`).
@@ -307,6 +348,7 @@ impl LunarLander {
             turbulence_power: p.float("turbulence_power")?,
             main_engine_power: p.float("main_engine_power")? as f32,
             side_engine_power: p.float("side_engine_power")? as f32,
+            flight_substeps: FLIGHT_SUBSTEPS,
         };
         let tau = 2.0 * std::f32::consts::PI;
         let spec = EnvSpec {
@@ -344,7 +386,7 @@ impl Lander {
         };
         let ip = &mut world.integration_parameters;
         ip.dt = 1.0 / FPS;
-        ip.num_solver_iterations = SOLVER_ITERATIONS;
+        ip.num_solver_iterations = CONTACT_SUBSTEPS;
         ip.max_ccd_substeps = 0;
         ip.contact_recycling = false;
 
@@ -441,6 +483,7 @@ impl Lander {
             hull_collider,
             leg_colliders,
             terrain,
+            ground: [Vector::ZERO; CHUNKS],
             still_for: 0.0,
             game_over: false,
             leg_contact: [false; 2],
@@ -480,6 +523,9 @@ impl Lander {
         let chunk_x = |i: usize| W / (CHUNKS - 1) as f32 * i as f32;
         let smooth_y =
             |i: usize| 0.33 * (height[(i + CHUNKS) % (CHUNKS + 1)] + height[i] + height[i + 1]);
+        for (i, edge) in self.ground.iter_mut().enumerate() {
+            *edge = Vector::new(chunk_x(i), smooth_y(i));
+        }
         for (i, &segment) in self.terrain.iter().enumerate() {
             let a = Vector::new(chunk_x(i), smooth_y(i));
             let b = Vector::new(chunk_x(i + 1), smooth_y(i + 1));
@@ -734,8 +780,60 @@ impl Lander {
         (reward, terminated)
     }
 
+    /// The highest terrain point over `x0..=x1` (m).
+    fn ground_top(&self, x0: f32, x1: f32) -> f32 {
+        let height = |x: f32| {
+            let i = ((x / (W / (CHUNKS - 1) as f32)) as usize).min(CHUNKS - 2);
+            let (a, b) = (self.ground[i], self.ground[i + 1]);
+            let t = ((x - a.x) / (b.x - a.x)).clamp(0.0, 1.0);
+            a.y + t * (b.y - a.y)
+        };
+        let (x0, x1) = (x0.clamp(0.0, W), x1.clamp(0.0, W));
+        self.ground
+            .iter()
+            .filter(|p| p.x > x0 && p.x < x1)
+            .map(|p| p.y)
+            .fold(height(x0).max(height(x1)), f32::max)
+    }
+
+    /// Substeps for the coming step: [`CONTACT_SUBSTEPS`] while a leg touches the ground or
+    /// any part of the lander could come within [`NEAR_GROUND`] of it during the step, and for
+    /// the reset step, whose 1000 N push loads the legs 10 times harder than a full main
+    /// engine (at 4 substeps they gave under it, and the servo's return turned the hull by up
+    /// to 5.5e-3 rad/s over the next two steps; 1.4e-3 at 16); else `config.flight_substeps`.
+    /// A function of the state alone, so replays are exact.
+    ///
+    /// The clearance is the gap between the bottom of the lander's bounding box and the highest
+    /// terrain under the box's width, which never overestimates it; the fall is bounded by the
+    /// fastest downward speed of any point (each body's centre plus its spin times
+    /// [`BODY_RADIUS`]) over one step, plus gravity's.
+    fn substeps(&self, config: &Config) -> usize {
+        if self.leg_contact[0] || self.leg_contact[1] || self.initial_force.is_some() {
+            return CONTACT_SUBSTEPS;
+        }
+        let colliders = &self.world.colliders;
+        let mut aabb = colliders[self.hull_collider].compute_aabb();
+        for &leg in &self.leg_colliders {
+            aabb.merge(&colliders[leg].compute_aabb());
+        }
+        let clearance = aabb.mins.y - self.ground_top(aabb.mins.x, aabb.maxs.x);
+        let fall_speed = self
+            .velocities()
+            .iter()
+            .map(|&(v, w)| -v.y + w.abs() * BODY_RADIUS)
+            .fold(0.0, f32::max);
+        let dt = 1.0 / FPS;
+        let fall = fall_speed * dt + config.gravity.abs() * dt * dt;
+        if clearance < NEAR_GROUND + fall {
+            CONTACT_SUBSTEPS
+        } else {
+            config.flight_substeps
+        }
+    }
+
     /// One Gymnasium step of this copy.
     fn step(&mut self, config: &Config, action: &[f32], rng: &mut EnvRng) -> (f64, bool) {
+        self.world.integration_parameters.num_solver_iterations = self.substeps(config);
         let (m_power, s_power) = self.push(config, action, rng);
         self.world.step();
         self.settle(m_power, s_power)
@@ -829,5 +927,173 @@ impl Physics for LunarLander {
         // promises observations inside the declared bounds, so those rare values are clipped
         // here. The reward is computed from the raw state, as Gymnasium's.
         self.spec.observation_space.clip(out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+
+    use super::*;
+
+    /// Gymnasium's `heuristic` from `box2d/lunar_lander.py`, continuous form.
+    fn heuristic(s: &[f64; 8]) -> [f32; 2] {
+        let s: Vec<f32> = s.iter().map(|&x| x as f32).collect();
+        let angle_targ = (s[0] * 0.5 + s[2]).clamp(-0.4, 0.4);
+        let hover_targ = 0.55 * s[0].abs();
+        let mut angle_todo = (angle_targ - s[4]) * 0.5 - s[5];
+        let mut hover_todo = (hover_targ - s[1]) * 0.5 - s[3] * 0.5;
+        if s[6] != 0.0 || s[7] != 0.0 {
+            angle_todo = 0.0;
+            hover_todo = -s[3] * 0.5;
+        }
+        [
+            (hover_todo * 20.0 - 1.0).clamp(-1.0, 1.0),
+            (-angle_todo * 20.0).clamp(-1.0, 1.0),
+        ]
+    }
+
+    fn config(flight_substeps: usize) -> Config {
+        let mut env = LunarLander::new(&Params::new(), 1).unwrap();
+        env.config.flight_substeps = flight_substeps;
+        env.config
+    }
+
+    /// A lander after Gymnasium's reset (its no-op step) for `seed`.
+    fn start(config: &Config, seed: u64) -> (Lander, EnvRng) {
+        let mut rng = EnvRng::seed_from_u64(seed);
+        let mut lander = Lander::new(config);
+        lander.reset(config, &mut rng);
+        lander.step(config, &[0.0, 0.0], &mut rng);
+        (lander, rng)
+    }
+
+    /// Each leg's angle relative to the hull minus its inner limit (rad).
+    fn leg_gaps(lander: &Lander) -> [f32; 2] {
+        let mb = lander.multibody();
+        std::array::from_fn(|k| {
+            let link = mb.link(lander.leg_links[k]).unwrap();
+            link.joint().coords()[2] - inner_limit(LEG_SIGNS[k])
+        })
+    }
+
+    /// 40 steps of free flight at full main engine, side engines alternating, after Gymnasium's
+    /// reset for `seed`, with every step solved at `substeps`: the position (m), angle, velocity
+    /// (m/s) and spin after each step, and how far a leg strayed from its stop (rad).
+    fn flight(substeps: usize, seed: u64) -> (Vec<[f64; 6]>, f32) {
+        let config = config(substeps);
+        let (mut lander, mut rng) = start(&config, seed);
+        let (mut path, mut stray) = (Vec::new(), 0.0f32);
+        for t in 0..40 {
+            let action = [1.0, if t % 10 < 5 { 1.0 } else { -1.0 }];
+            assert!(
+                lander.substeps(&config) == substeps,
+                "seed {seed} step {t} is not in flight"
+            );
+            lander.step(&config, &action, &mut rng);
+            let s = lander.state;
+            path.push([
+                s[0] * 10.0,
+                s[1] * 20.0 / 3.0,
+                s[4],
+                s[2] * 5.0,
+                s[3] * 7.5,
+                s[5] * 2.5,
+            ]);
+            stray = leg_gaps(&lander)
+                .into_iter()
+                .fold(stray, |m, g| m.max(g.abs()));
+        }
+        (path, stray)
+    }
+
+    /// Free flight at [`FLIGHT_SUBSTEPS`] follows the [`CONTACT_SUBSTEPS`] trajectory, and its
+    /// difference is the substep integration's own first-order error, not the legs ringing.
+    ///
+    /// rapier's symplectic Euler moves a body under an acceleration `a` by `a dt^2 (n + 1) /
+    /// (2 n)` per step of `n` substeps, so 4 substeps fall `3/32 a dt^2` further per step than
+    /// 16 (0.4 mm under gravity; Box2D, one step, falls `a dt^2`, 1.9 mm further than 16), and
+    /// that offset turns the thrust of a turning lander a little. An error proportional to
+    /// `1 / n` makes 4 against 16 six times 16 against 32 in every coordinate (measured: 6.0),
+    /// which the test allows up to 8 times; over 0.8 s (10 seeds, each a different initial
+    /// push) positions stay within 2 cm and velocities within 2 cm/s of the 16-substep ones (measured:
+    /// 1.3 cm, 0.9 cm/s), and
+    /// the leg servo keeps both legs within 3e-4 rad of their stops at either count.
+    #[test]
+    fn free_flight_matches_the_contact_substeps() {
+        let names = ["x", "y", "angle", "vx", "vy", "spin"];
+        let mut worst = [[0.0f64; 6]; 2];
+        let mut stray = 0.0f32;
+        for seed in 0..10 {
+            let (few, s4) = flight(FLIGHT_SUBSTEPS, seed);
+            let (many, s16) = flight(CONTACT_SUBSTEPS, seed);
+            let (finer, _) = flight(2 * CONTACT_SUBSTEPS, seed);
+            stray = stray.max(s4).max(s16);
+            for t in 0..few.len() {
+                for c in 0..6 {
+                    worst[0][c] = worst[0][c].max((few[t][c] - many[t][c]).abs());
+                    worst[1][c] = worst[1][c].max((many[t][c] - finer[t][c]).abs());
+                }
+            }
+        }
+        for c in 0..6 {
+            let (d4, d16) = (worst[0][c], worst[1][c]);
+            println!(
+                "{}: 4 vs 16 {d4:.2e}, 16 vs 32 {d16:.2e}, ratio {:.1}",
+                names[c],
+                d4 / d16
+            );
+            assert!(
+                d4 <= 8.0 * d16 + 1e-5,
+                "{}: 4 vs 16 {d4}, 16 vs 32 {d16}",
+                names[c]
+            );
+            assert!(d4 < 0.02, "{}: 4 vs 16 {d4}", names[c]);
+        }
+        println!("legs off their stops by at most {stray:.1e} rad");
+        assert!(stray < 3e-4, "a leg left its stop by {stray} rad");
+    }
+
+    /// No step with contacts is solved at [`FLIGHT_SUBSTEPS`]: after every step of 20
+    /// heuristic landings (to rest) and 20 random-action crashes, if any lander collider has
+    /// an active contact, the step was solved at [`CONTACT_SUBSTEPS`].
+    #[test]
+    fn contact_steps_get_the_contact_substeps() {
+        let config = config(FLIGHT_SUBSTEPS);
+        let mut actions = EnvRng::seed_from_u64(9);
+        let (mut contact_steps, mut flight_steps) = (0, 0);
+        for seed in 0..40 {
+            let (mut lander, mut rng) = start(&config, seed);
+            for t in 0..1000 {
+                let action = if seed < 20 {
+                    heuristic(&lander.state)
+                } else {
+                    [
+                        actions.random_range(-1.0..1.0),
+                        actions.random_range(-1.0..1.0),
+                    ]
+                };
+                let substeps = lander.substeps(&config);
+                let (_, done) = lander.step(&config, &action, &mut rng);
+                let touching = [
+                    lander.hull_collider,
+                    lander.leg_colliders[0],
+                    lander.leg_colliders[1],
+                ]
+                .into_iter()
+                .any(|c| lander.touching(c));
+                if touching {
+                    contact_steps += 1;
+                    assert_eq!(substeps, CONTACT_SUBSTEPS, "seed {seed} step {t}");
+                } else if substeps == FLIGHT_SUBSTEPS {
+                    flight_steps += 1;
+                }
+                if done {
+                    break;
+                }
+            }
+        }
+        println!("{contact_steps} contact steps, {flight_steps} at flight substeps");
+        assert!(contact_steps > 1000 && flight_steps > 3000);
     }
 }
