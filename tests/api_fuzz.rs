@@ -102,6 +102,8 @@ const SERVER_ARGS: [&str; 4] = ["--max-jobs", "2", "--memory-limit-mb", "1024"];
 /// bound allows a large gradient step. Far below the server's limits: the estimate is rough.
 const SMALL_BYTES: f64 = 64e6;
 const SMALL_FLOPS: f64 = 1e9;
+/// The last JobState value: ListJobs filters on 0 (any) to this, and refuses the rest.
+const LAST_STATE: i32 = pb::JobState::Paused as i32;
 /// Whole numbers past this are sent as doubles, not integers (2^53).
 const EXACT_INTEGERS: f64 = 9_007_199_254_740_992.0;
 
@@ -1317,7 +1319,10 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
     let chaos = chaos_spec(cat).prop_map(Some).boxed();
     let get = job_id().prop_map(|job_id| Call::Get(pb::GetJobRequest { job_id }));
     let stop = job_id().prop_map(|job_id| Call::Stop(pb::StopJobRequest { job_id }));
-    let state = prop_oneof![8 => 0i32..=5, 1 => select(vec![6, -1, i32::MAX])];
+    let state = prop_oneof![
+        8 => 0i32..=LAST_STATE,
+        1 => select(vec![LAST_STATE + 1, -1, i32::MAX]),
+    ];
     let token = prop_oneof![
         6 => Just(String::new()),
         3 => (1u64..=5000).prop_map(|n| n.to_string()),
@@ -2367,7 +2372,7 @@ impl Ctx {
             }
             Call::List(r) => {
                 a.ok = true;
-                if !(0..=5).contains(&r.state) {
+                if !(0..=LAST_STATE).contains(&r.state) {
                     a.invalid("state");
                     a.ok = false;
                 }
