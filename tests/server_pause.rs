@@ -228,3 +228,38 @@ async fn pause_resume_and_stop_answer_each_state() {
     let bad = resume(&mut client, "nonsense").await.expect_err("bad id");
     assert_eq!(bad.code(), Code::InvalidArgument);
 }
+
+/// A resumed job waits PENDING while its runner restores the checkpoint, already out of the
+/// queue; a pause then waits for it to be PAUSED, as for a RUNNING job. (Found by api_fuzz:
+/// the pause was answered PENDING at once with the pause under way, and a ResumeJob after
+/// it was refused "still pausing".)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pause_of_a_job_restoring_its_checkpoint_answers_once_paused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let server = Server::start(dir.path(), &["--max-jobs", "1"]);
+    let mut client = server.client().await;
+    // Wide networks, so that the restore takes a while; paused before its first gradient step.
+    let mut spec = sac_pendulum(1_000_000);
+    spec.hyperparams
+        .insert("net_arch".into(), list(&[1024.0, 1024.0]));
+    let id = start(&mut client, spec).await;
+    wait_for(&mut client, &id, Duration::from_secs(60), |j| {
+        is(j, pb::JobState::Running) && j.steps_done > 0
+    })
+    .await;
+    let first = pause(&mut client, &id).await.expect("pause running");
+    assert!(is(&first, pb::JobState::Paused), "{first:?}");
+    for round in 0..3 {
+        let resumed = resume(&mut client, &id).await.expect("resume");
+        assert!(is(&resumed, pb::JobState::Pending), "{round}: {resumed:?}");
+        // Out of the queue once the last runner has freed the slot; the restore takes longer.
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        let paused = pause(&mut client, &id).await.expect("pause restoring");
+        assert!(is(&paused, pb::JobState::Paused), "{round}: {paused:?}");
+        assert!(paused.reason.starts_with("paused by request"), "{paused:?}");
+    }
+    let resumed = resume(&mut client, &id).await.expect("resume once paused");
+    assert!(!is(&resumed, pb::JobState::Paused), "{resumed:?}");
+    let stopped = stop(&mut client, &id).await.expect("stop");
+    assert!(is(&stopped, pb::JobState::Stopped), "{stopped:?}");
+}

@@ -331,9 +331,10 @@ impl Manager {
         Ok(job.record())
     }
 
-    /// Asks a job to pause. A PENDING job is PAUSED at once; a RUNNING one checkpoints after its
-    /// current unit (or, past [`STOP_GRACE`], keeps the checkpoint it has) and frees its slot
-    /// ([`Manager::wait_settled`] waits for that). A PAUSED job is returned as it is. Blocking:
+    /// Asks a job to pause. A PENDING job in the queue is PAUSED at once; a RUNNING one, or a
+    /// PENDING one its runner has taken from the queue (it restores its checkpoint before it
+    /// is RUNNING), checkpoints after its current unit (or, past [`STOP_GRACE`], keeps the
+    /// checkpoint it has) and frees its slot ([`Manager::wait_settled`] waits for that). A PAUSED job is returned as it is. Blocking:
     /// it writes to the store.
     pub fn pause(&self, id: u64) -> Result<JobRecord, JobError> {
         let job = self.shared.job(id)?;

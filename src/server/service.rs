@@ -134,13 +134,15 @@ impl DojoService for Api {
         let id = job::parse_id(&request.into_inner().job_id, "job_id").map_err(status)?;
         let manager = self.manager.clone();
         let record = blocking(move || manager.pause(id)).await?;
-        let record = if record.state == JobState::Running {
+        // Anything but PAUSED has its pause under way: a RUNNING job, and a PENDING one its
+        // runner has taken from the queue but not yet started (restoring its checkpoint).
+        let record = if record.state == JobState::Paused {
+            record
+        } else {
             self.manager
                 .wait_settled(id, STOP_WAIT)
                 .await
                 .map_err(status)?
-        } else {
-            record
         };
         Ok(Response::new(convert::job(&record)))
     }
