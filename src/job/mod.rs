@@ -282,9 +282,9 @@ impl Manager {
             )));
         }
         let waiting = sched.queue.iter().position(|&q| q == id);
-        if waiting.is_some()
-            || (record.state == JobState::Paused && !sched.running.contains_key(&id))
-        {
+        // A PAUSED job is stopped at once, also while its runner, done training, still frees
+        // the slot (`finished` then has nothing left to do).
+        if waiting.is_some() || record.state == JobState::Paused {
             if let Some(pos) = waiting {
                 sched.queue.remove(pos);
             }
@@ -694,6 +694,60 @@ mod tests {
             steps_per_sec: 1.0,
             losses: Default::default(),
         })
+    }
+
+    /// A PAUSED job whose runner has not yet freed its slot is stopped at once, "while
+    /// paused", as any PAUSED job. (Found by api_fuzz: a StopJob right after a PauseJob's
+    /// PAUSED reply was left to the runner and ended the job "while it was pausing".)
+    #[test]
+    fn a_paused_job_still_holding_its_slot_is_stopped_at_once() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let limits = Limits {
+            max_jobs: 1,
+            memory_bytes: 1 << 30,
+        };
+        let manager = Manager::open(dir.path(), limits).expect("open");
+        let mut record = JobRecord {
+            id: 0,
+            spec: JobSpec::default(),
+            state: JobState::Paused,
+            reason: "paused by request at step 200".into(),
+            config: serde_json::Value::Null,
+            memory_bytes: 0,
+            created_ms: 0,
+            started_ms: Some(0),
+            ended_ms: None,
+            steps_done: 200,
+            episodes_done: 1,
+            mean_100: None,
+            best_return: None,
+            last_eval: None,
+            checkpoint_step: 200,
+            best_score: None,
+            request_id: None,
+        };
+        let paused = Event {
+            seq: 1,
+            time_ms: 0,
+            kind: EventKind::State {
+                state: JobState::Paused,
+                reason: record.reason.clone(),
+            },
+        };
+        let id = manager
+            .store()
+            .insert_job(&mut record, &paused)
+            .expect("insert");
+        let job = Arc::new(JobHandle::new(record, 1));
+        job.request_stop(StopRequest::Pause, STOP_GRACE);
+        manager.shared.jobs.write().expect("lock").insert(id, job);
+        // Its runner recorded the pause and is about to call `finished`.
+        lock(&manager.shared.sched).running.insert(id, (None, 0));
+        let stopped = manager.stop(id).expect("stop");
+        assert_eq!(stopped.state, JobState::Stopped);
+        assert_eq!(stopped.reason, "stopped by request while paused");
+        manager.shared.finished(id);
+        assert_eq!(manager.get(id).expect("get").state, JobState::Stopped);
     }
 
     async fn drain(stream: &mut EventStream, slow: bool) -> Vec<u64> {
