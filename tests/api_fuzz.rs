@@ -20,13 +20,21 @@
 //! and that a job fails only by diverging. Every accepted job is stopped by the worker that
 //! started it a few requests later, and StopJob must return it ended within its bound: 3 s,
 //! plus the time to write a checkpoint of the job's estimated size, plus one large gradient
-//! step for a job the model cannot call small. At the end no job may be PENDING or RUNNING,
-//! and the server must still be alive and answer.
+//! step for a job the model cannot call small. One job in three is paused by its worker before
+//! (at once, or after it ran), and two of those are resumed before the stop: PauseJob must
+//! return the job PAUSED (at its checkpoint's step) or ended within the same bound, the job
+//! must hold still until the resume (PAUSED, steps and checkpoint unchanged), ResumeJob must
+//! queue it again, and a stop of a PAUSED job ends it "while paused"; the same rules judge
+//! every PauseJob, ResumeJob and StopJob the fuzzer sends to any job, except where another
+//! state change of that job was under way meanwhile and may have undone the effect. At the
+//! end no job may be PENDING, RUNNING or PAUSED, and the server must still be alive and
+//! answer.
 //!
 //! A defect the suite finds is fixed in the server, not tolerated here: the eight it found
 //! first (label values counted in bytes, tonic's own codes for oversized and malformed bodies,
 //! ListJobs walking every record, a wide learner's build outlasting a stop, optimiser moments
-//! overflowing the checkpoint header, whole numbers past 2^53) are.
+//! overflowing the checkpoint header, whole numbers past 2^53) are, and so is the first in
+//! PauseJob (a job out of the queue but not yet RUNNING was answered PENDING at once).
 //!
 //! proptest's `TestRunner` runs each worker's cases from a fixed ChaCha seed, so the requests
 //! are the same on every run (the replies depend on timing, which four concurrent workers make
@@ -128,6 +136,8 @@ enum Rpc {
     GetJob,
     ListJobs,
     StopJob,
+    PauseJob,
+    ResumeJob,
     StreamMetrics,
     Act,
     ExportPolicy,
@@ -137,11 +147,13 @@ enum Rpc {
 }
 
 impl Rpc {
-    const ALL: [Rpc; 10] = [
+    const ALL: [Rpc; 12] = [
         Rpc::StartJob,
         Rpc::GetJob,
         Rpc::ListJobs,
         Rpc::StopJob,
+        Rpc::PauseJob,
+        Rpc::ResumeJob,
         Rpc::StreamMetrics,
         Rpc::Act,
         Rpc::ExportPolicy,
@@ -156,6 +168,8 @@ impl Rpc {
             Rpc::GetJob => "/dojo.v1.DojoService/GetJob",
             Rpc::ListJobs => "/dojo.v1.DojoService/ListJobs",
             Rpc::StopJob => "/dojo.v1.DojoService/StopJob",
+            Rpc::PauseJob => "/dojo.v1.DojoService/PauseJob",
+            Rpc::ResumeJob => "/dojo.v1.DojoService/ResumeJob",
             Rpc::StreamMetrics => "/dojo.v1.DojoService/StreamMetrics",
             Rpc::Act => "/dojo.v1.DojoService/Act",
             Rpc::ExportPolicy => "/dojo.v1.DojoService/ExportPolicy",
@@ -172,6 +186,8 @@ impl Rpc {
             Rpc::GetJob => "dojo.v1.GetJobRequest",
             Rpc::ListJobs => "dojo.v1.ListJobsRequest",
             Rpc::StopJob => "dojo.v1.StopJobRequest",
+            Rpc::PauseJob => "dojo.v1.PauseJobRequest",
+            Rpc::ResumeJob => "dojo.v1.ResumeJobRequest",
             Rpc::StreamMetrics => "dojo.v1.StreamMetricsRequest",
             Rpc::Act => "dojo.v1.ActRequest",
             Rpc::ExportPolicy => "dojo.v1.ExportPolicyRequest",
@@ -185,14 +201,16 @@ impl Rpc {
 /// One generated request.
 #[derive(Clone, Debug)]
 enum Call {
-    /// StartJob; an accepted job is stopped after `stop_after` more requests of its worker.
+    /// StartJob; an accepted job is paused, resumed and stopped by its worker as `plan` says.
     Start {
         request: Box<pb::StartJobRequest>,
-        stop_after: u8,
+        plan: Plan,
     },
     Get(pb::GetJobRequest),
     List(pb::ListJobsRequest),
     Stop(pb::StopJobRequest),
+    Pause(pb::PauseJobRequest),
+    Resume(pb::ResumeJobRequest),
     Stream(pb::StreamMetricsRequest),
     Act(pb::ActRequest),
     Export(pb::ExportPolicyRequest),
@@ -219,6 +237,8 @@ impl Call {
             Call::Get(_) => Rpc::GetJob,
             Call::List(_) => Rpc::ListJobs,
             Call::Stop(_) => Rpc::StopJob,
+            Call::Pause(_) => Rpc::PauseJob,
+            Call::Resume(_) => Rpc::ResumeJob,
             Call::Stream(_) => Rpc::StreamMetrics,
             Call::Act(_) => Rpc::Act,
             Call::Export(_) => Rpc::ExportPolicy,
@@ -235,6 +255,8 @@ impl Call {
             Call::Get(r) => r.encode_to_vec(),
             Call::List(r) => r.encode_to_vec(),
             Call::Stop(r) => r.encode_to_vec(),
+            Call::Pause(r) => r.encode_to_vec(),
+            Call::Resume(r) => r.encode_to_vec(),
             Call::Stream(r) => r.encode_to_vec(),
             Call::Act(r) => r.encode_to_vec(),
             Call::Export(r) => r.encode_to_vec(),
@@ -245,6 +267,75 @@ impl Call {
             .encode_to_vec(),
             Call::Raw { body, .. } => body.clone(),
             Call::Oversized { bytes, .. } => oversized_body(*bytes),
+        }
+    }
+
+    /// The state change a request asks for, and of which job.
+    fn control(&self) -> Option<(Control, &str)> {
+        match self {
+            Call::Stop(r) => Some((Control::Stop, &r.job_id)),
+            Call::Pause(r) => Some((Control::Pause, &r.job_id)),
+            Call::Resume(r) => Some((Control::Resume, &r.job_id)),
+            _ => None,
+        }
+    }
+}
+
+/// The RPCs that change a job's state: the fuzzer sends them to any job, and the worker that
+/// started a job sends them to it as its `Plan` says, in this order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+enum Control {
+    Pause,
+    Resume,
+    Stop,
+}
+
+impl Control {
+    const ALL: [Control; 3] = [Control::Pause, Control::Resume, Control::Stop];
+
+    fn call(self, job_id: String) -> Call {
+        match self {
+            Control::Pause => Call::Pause(pb::PauseJobRequest { job_id }),
+            Control::Resume => Call::Resume(pb::ResumeJobRequest { job_id }),
+            Control::Stop => Call::Stop(pb::StopJobRequest { job_id }),
+        }
+    }
+
+    /// What a FAILED_PRECONDITION of it may say: a job that has ended, or (ResumeJob) one
+    /// whose pause is still under way. A job between its submission and its place in the
+    /// queue is PENDING, and takes all three.
+    fn refusals(self) -> &'static [&'static str] {
+        match self {
+            Control::Pause | Control::Stop => &["already ended"],
+            Control::Resume => &["already ended", "still pausing"],
+        }
+    }
+
+    /// Longest OK reply for a job known as `info`: a stop or a pause waits for the job's
+    /// checkpoint, a resume only queues it.
+    fn bound(self, info: Option<&JobInfo>) -> Duration {
+        match self {
+            Control::Pause | Control::Stop => info.map_or(BIG_STOP_BOUND, |j| j.stop_bound),
+            Control::Resume => STOP_BOUND,
+        }
+    }
+}
+
+/// When the worker that started a job pauses, resumes and stops it: after this many more of
+/// its requests (the pause and resume only if set; each at or after the one before).
+#[derive(Clone, Copy, Debug, Default)]
+struct Plan {
+    pause_after: Option<u8>,
+    resume_after: Option<u8>,
+    stop_after: u8,
+}
+
+impl Plan {
+    fn after(&self, control: Control) -> Option<u8> {
+        match control {
+            Control::Pause => self.pause_after,
+            Control::Resume => self.resume_after,
+            Control::Stop => Some(self.stop_after),
         }
     }
 }
@@ -265,11 +356,13 @@ fn decode(rpc: Rpc, body: &[u8]) -> Result<Call, prost::DecodeError> {
     Ok(match rpc {
         Rpc::StartJob => Call::Start {
             request: Box::new(pb::StartJobRequest::decode(body)?),
-            stop_after: 0,
+            plan: Plan::default(),
         },
         Rpc::GetJob => Call::Get(pb::GetJobRequest::decode(body)?),
         Rpc::ListJobs => Call::List(pb::ListJobsRequest::decode(body)?),
         Rpc::StopJob => Call::Stop(pb::StopJobRequest::decode(body)?),
+        Rpc::PauseJob => Call::Pause(pb::PauseJobRequest::decode(body)?),
+        Rpc::ResumeJob => Call::Resume(pb::ResumeJobRequest::decode(body)?),
         Rpc::StreamMetrics => Call::Stream(pb::StreamMetricsRequest::decode(body)?),
         Rpc::Act => Call::Act(pb::ActRequest::decode(body)?),
         Rpc::ExportPolicy => Call::Export(pb::ExportPolicyRequest::decode(body)?),
@@ -1235,10 +1328,34 @@ fn chaos_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
 }
 
 fn start_call(spec: BoxedStrategy<Option<pb::JobSpec>>) -> BoxedStrategy<Call> {
-    (spec, request_id(), 0u8..=10)
-        .prop_map(|(spec, request_id, stop_after)| Call::Start {
+    (spec, request_id(), plan())
+        .prop_map(|(spec, request_id, plan)| Call::Start {
             request: Box::new(pb::StartJobRequest { spec, request_id }),
-            stop_after,
+            plan,
+        })
+        .boxed()
+}
+
+/// A job's owner plan: stopped after 0 to 10 requests; one job in three paused before, at
+/// once or later, and two of those resumed before the stop.
+fn plan() -> BoxedStrategy<Plan> {
+    (0u8..=10)
+        .prop_flat_map(|stop_after| {
+            let pause = prop_oneof![2 => Just(None), 1 => (0..=stop_after).prop_map(Some)];
+            (Just(stop_after), pause)
+        })
+        .prop_flat_map(|(stop_after, pause_after)| {
+            let resume = match pause_after {
+                None => Just(None).boxed(),
+                Some(p) => {
+                    prop_oneof![1 => Just(None), 2 => (p..=stop_after).prop_map(Some)].boxed()
+                }
+            };
+            resume.prop_map(move |resume_after| Plan {
+                pause_after,
+                resume_after,
+                stop_after,
+            })
         })
         .boxed()
 }
@@ -1318,7 +1435,7 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
         .boxed();
     let chaos = chaos_spec(cat).prop_map(Some).boxed();
     let get = job_id().prop_map(|job_id| Call::Get(pb::GetJobRequest { job_id }));
-    let stop = job_id().prop_map(|job_id| Call::Stop(pb::StopJobRequest { job_id }));
+    let control = |c: Control| job_id().prop_map(move |id| c.call(id));
     let state = prop_oneof![
         8 => 0i32..=LAST_STATE,
         1 => select(vec![LAST_STATE + 1, -1, i32::MAX]),
@@ -1390,7 +1507,9 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
         5 => start_call(chaos),
         8 => get,
         6 => list,
-        7 => stop,
+        5 => control(Control::Stop),
+        4 => control(Control::Pause),
+        4 => control(Control::Resume),
         5 => stream,
         10 => act,
         4 => export,
@@ -1934,13 +2053,33 @@ struct JobInfo {
     ended: bool,
     /// Seen serving a policy (Act and ExportPolicy must then work).
     has_policy: bool,
-    /// The worker that started it stops it at its case number `stop_at`.
+    /// Seen PAUSED by a pause that gave up its learner's build: it may have no policy.
+    paused_unbuilt: bool,
+    /// The worker that started it makes these state changes of it at these case numbers.
     owner: usize,
-    stop_at: u64,
-    /// The owner's stop was made.
-    stopped: bool,
+    due: BTreeMap<Control, u64>,
+    /// Its owner paused it; it stays so while no other state change is asked of it.
+    paused: Option<Paused>,
     /// The request that created it, for failure messages.
     request: String,
+}
+
+/// A job as its owner's PauseJob left it.
+#[derive(Clone, Debug)]
+struct Paused {
+    steps: u64,
+    checkpoint_step: u64,
+    /// State changes asked of the job up to and including that pause (`Ctx::changes`).
+    changes: u64,
+}
+
+/// A state change sent to a job, to tell on its answer whether it was alone.
+struct Ticket {
+    n: u64,
+    /// State changes of the job sent before this one.
+    sent: u64,
+    /// All of them were answered when this one was sent.
+    quiet: bool,
 }
 
 #[derive(Default)]
@@ -1957,6 +2096,17 @@ struct Stats {
     /// StopJob replies that ended a job which was RUNNING when asked, and the longest one.
     stops_of_running: u64,
     slowest_stop: Duration,
+    /// The owners' pauses: PAUSED at a checkpoint (after running), PAUSED before running,
+    /// ended first; the longest; owners' checks that a paused job held still; resumes of a
+    /// job PAUSED when asked; stops of a job PAUSED when asked.
+    pauses_at_checkpoint: u64,
+    pauses_before_run: u64,
+    pauses_of_ended: u64,
+    slowest_pause: Duration,
+    slowest_pause_job: String,
+    pauses_held: u64,
+    resumes_of_paused: u64,
+    stops_of_paused: u64,
     /// ExportPolicy replies past 4 MiB (wide actors; see docs/API.md).
     oversized_exports: u64,
     /// The job whose owner stop took longest.
@@ -1972,6 +2122,8 @@ struct Ctx {
     created_max: AtomicU64,
     starts_in_flight: AtomicU64,
     jobs: Mutex<BTreeMap<u64, JobInfo>>,
+    /// State changes (pause, resume, stop) asked of each job by id: sent, answered.
+    changes: Mutex<HashMap<u64, (u64, u64)>>,
     /// request_id -> (the spec it created a job with, normalized; the job id).
     keys: Mutex<HashMap<String, (pb::JobSpec, String)>>,
     stats: Mutex<Stats>,
@@ -2021,6 +2173,8 @@ fn long_strings(call: &Call) -> Vec<String> {
         }
         Call::Get(r) => out.push(r.job_id.clone()),
         Call::Stop(r) => out.push(r.job_id.clone()),
+        Call::Pause(r) => out.push(r.job_id.clone()),
+        Call::Resume(r) => out.push(r.job_id.clone()),
         Call::Stream(r) => out.push(r.job_id.clone()),
         Call::Act(r) => out.push(r.job_id.clone()),
         Call::Export(r) => out.push(r.job_id.clone()),
@@ -2084,6 +2238,47 @@ impl Ctx {
         }
     }
 
+    /// What a reply shows of a job: whether it ended, whether a pause gave up its build.
+    fn note(&self, job: &pb::Job) {
+        let Ok(Some(n)) = parse_public(&job.job_id) else {
+            return;
+        };
+        if is_ended(job.state) {
+            self.mark(n, |j| j.ended = true);
+        }
+        if job.state == pb::JobState::Paused as i32 && job.reason.contains("being built") {
+            self.mark(n, |j| j.paused_unbuilt = true);
+        }
+    }
+
+    /// Counts a state change of job `n` as sent.
+    fn change_sent(&self, n: u64) -> Ticket {
+        let mut changes = lock(&self.changes);
+        let (sent, answered) = changes.entry(n).or_default();
+        let ticket = Ticket {
+            n,
+            sent: *sent,
+            quiet: sent == answered,
+        };
+        *sent += 1;
+        ticket
+    }
+
+    /// Counts a state change as answered: whether it was alone, no other state change of the
+    /// job under way at any time while it was (one could have undone its effect).
+    fn change_answered(&self, ticket: &Ticket) -> bool {
+        let mut changes = lock(&self.changes);
+        let (sent, answered) = changes.entry(ticket.n).or_default();
+        *answered += 1;
+        ticket.quiet && *sent == ticket.sent + 1
+    }
+
+    /// Whether the owner's pause of job `info` still holds: no state change sent since.
+    fn still_paused<'a>(&self, n: u64, info: &'a JobInfo) -> Option<&'a Paused> {
+        let sent = lock(&self.changes).get(&n).map_or(0, |c| c.0);
+        info.paused.as_ref().filter(|p| p.changes == sent)
+    }
+
     /// Remembers an accepted job (before `created_max` counts it, so every id up to
     /// `created_max` is known here).
     fn register(
@@ -2097,18 +2292,23 @@ impl Ctx {
         let Ok(Some(n)) = parse_public(&job.job_id) else {
             return;
         };
-        let stop_after = match call {
-            Call::Start { stop_after, .. } => u64::from(*stop_after),
-            _ => 0,
+        let plan = match call {
+            Call::Start { plan, .. } => *plan,
+            _ => Plan::default(),
         };
+        let due = Control::ALL
+            .into_iter()
+            .filter_map(|c| Some((c, case_no + u64::from(plan.after(c)?))))
+            .collect();
         let info = JobInfo {
             env: job.spec.as_ref().map(|s| s.env_id.clone()),
             stop_bound: stop_bound(job.memory_bytes, facts),
             ended: is_ended(job.state),
             has_policy: false,
+            paused_unbuilt: false,
             owner: w,
-            stop_at: case_no + stop_after,
-            stopped: false,
+            due,
+            paused: None,
             request: cut(&format!("{call:?}"), 3000),
         };
         lock(&self.jobs).entry(n).or_insert(info);
@@ -2144,6 +2344,8 @@ impl Ctx {
         }
         let target = view.as_ref().ok().and_then(target_id);
         let before = target.and_then(|n| self.job(n));
+        let change = view.as_ref().ok().and_then(Call::control);
+        let ticket = change.and(target).map(|n| self.change_sent(n));
         let is_start = rpc == Rpc::StartJob;
         if is_start {
             self.starts_in_flight.fetch_add(1, Ordering::SeqCst);
@@ -2156,6 +2358,7 @@ impl Ctx {
         };
         let body_len = body.len();
         let outcome = send(&self.grpc[w % 2], rpc, body, stream_read).await;
+        let alone = ticket.as_ref().is_some_and(|t| self.change_answered(t));
         let facts = match &view {
             Ok(Call::Start { request, .. }) => Some(self.cat.start_facts(request)),
             _ => None,
@@ -2233,14 +2436,16 @@ impl Ctx {
             _ => {}
         }
         if let Err(status) = &outcome.result {
-            // The one state that forbids a stop is having ended (a job between its
-            // submission and its place in the queue is still PENDING, and stoppable).
-            if rpc == Rpc::StopJob
+            if let Some((control, _)) = change
                 && status.code() == Code::FailedPrecondition
-                && !status.message().contains("already ended")
+                && !control
+                    .refusals()
+                    .iter()
+                    .any(|r| status.message().contains(r))
             {
                 return Err(context(format!(
-                    "StopJob refused a job that has not ended: {status:?}"
+                    "{rpc:?} refused a job for a reason other than {:?}: {status:?}",
+                    control.refusals()
                 )));
             }
             if let Some(f) = &facts {
@@ -2261,7 +2466,7 @@ impl Ctx {
         let Ok(view) = &view else {
             return Ok(());
         };
-        self.check_ok(view, got, before.as_ref(), outcome.latency)
+        self.check_ok(view, got, before.as_ref(), outcome.latency, alone)
             .map_err(context)
     }
 
@@ -2332,8 +2537,9 @@ impl Ctx {
             Call::Get(r) => {
                 id_rules(&mut a, &r.job_id);
             }
-            Call::Stop(r) => {
-                if id_rules(&mut a, &r.job_id) != Exists::No {
+            Call::Stop(_) | Call::Pause(_) | Call::Resume(_) => {
+                let (_, id) = view.control().expect("a state change");
+                if id_rules(&mut a, id) != Exists::No {
                     a.precondition = true;
                 }
             }
@@ -2413,6 +2619,7 @@ impl Ctx {
         got: &Got,
         before: Option<&JobInfo>,
         latency: Duration,
+        alone: bool,
     ) -> Result<(), String> {
         if let Got::Unary(bytes) = got
             && bytes.len() > MAX_REQUEST_BYTES
@@ -2488,18 +2695,13 @@ impl Ctx {
                     return Err(format!("asked for {:?}, got {:?}", r.job_id, job.job_id));
                 }
                 check_failed(&job)?;
-                if is_ended(job.state)
-                    && let Ok(Some(n)) = parse_public(&job.job_id)
-                {
-                    self.mark(n, |j| j.ended = true);
-                }
+                self.note(&job);
             }
-            Call::Stop(r) => {
+            Call::Stop(_) | Call::Pause(_) | Call::Resume(_) => {
+                let (control, id) = view.control().expect("a state change");
                 let job = job_of(got)?;
-                check_stop(&job, &r.job_id, latency, before)?;
-                if let Ok(Some(n)) = parse_public(&job.job_id) {
-                    self.mark(n, |j| j.ended = true);
-                }
+                check_change(control, &job, id, latency, before, alone)?;
+                self.note(&job);
             }
             Call::List(r) => {
                 let page = pb::ListJobsResponse::decode(unary(got)?.as_slice())
@@ -2572,70 +2774,182 @@ impl Ctx {
         Ok(())
     }
 
-    /// StopJob of a job this test started, with the stop property checked; then, for a job
-    /// stopped after it ran, Act on it (it keeps serving its policy).
-    async fn owner_stop(&self, w: usize, n: u64) {
+    /// A state change of a job this test started, made by its owner, with the property of
+    /// its reply checked as for any such request; then what the owner knows besides: a job it
+    /// paused holds still until its resume and is resumed or stopped from PAUSED, and a job
+    /// stopped after it ran keeps serving its policy.
+    async fn owner_change(&self, w: usize, n: u64, control: Control) {
         let Some(info) = self.job(n) else { return };
+        self.mark(n, |j| {
+            j.due.remove(&control);
+        });
         let job_id = format!("job-{n}");
-        let request = pb::StopJobRequest {
-            job_id: job_id.clone(),
-        };
-        let outcome = send(
-            &self.grpc[w % 2],
-            Rpc::StopJob,
-            request.encode_to_vec(),
-            LIVE_STREAM_READ,
-        )
-        .await;
-        self.record(Rpc::StopJob, &outcome, false);
-        self.mark(n, |j| j.stopped = true);
+        if control == Control::Resume
+            && let Some(p) = self.still_paused(n, &info)
+        {
+            self.check_held(w, n, p, &info).await;
+        }
+        let rpc = control.call(job_id.clone());
+        let ticket = self.change_sent(n);
+        let paused = info.paused.as_ref().filter(|p| p.changes == ticket.sent);
+        let outcome = send(&self.grpc[w % 2], rpc.rpc(), rpc.body(), LIVE_STREAM_READ).await;
+        let alone = self.change_answered(&ticket);
+        self.record(rpc.rpc(), &outcome, false);
+        self.mark(n, |j| j.paused = None);
         let context = |what: String| {
             format!(
-                "stopping {job_id} ({} ms): {what}\nit was started by: {}",
+                "{control:?} of {job_id} by its owner ({} ms): {what}\nit was started by: {}",
                 outcome.latency.as_millis(),
                 info.request
             )
         };
-        match &outcome.result {
-            Ok(Got::Unary(bytes)) => {
-                let job = match pb::Job::decode(bytes.as_slice()) {
-                    Ok(job) => job,
-                    Err(e) => return self.failure(context(format!("reply does not decode: {e}"))),
-                };
-                if let Err(e) = check_stop(&job, &job_id, outcome.latency, Some(&info)) {
-                    return self.failure(context(e));
-                }
-                self.mark(n, |j| j.ended = true);
-                {
-                    let mut s = lock(&self.stats);
-                    if outcome.latency > s.slowest_stop {
-                        s.slowest_stop = outcome.latency;
-                        s.slowest_stop_job = format!("{job_id}: {}", cut(&info.request, 2000));
-                    }
-                    if job.started_at.is_some() && !info.ended {
-                        s.stops_of_running += 1;
-                    }
-                }
-                if job.state == pb::JobState::Stopped as i32 && job.started_at.is_some() {
-                    // Stopped before its learner existed, it never had a policy.
-                    let built = !job.reason.contains("while its learner was being built");
-                    self.act_after_stop(w, n, &info, built).await;
-                }
-            }
+        // Known PAUSED when asked: a resume takes it, a stop ends it at once.
+        let from_paused = paused.is_some() && alone;
+        let job = match &outcome.result {
+            Ok(Got::Unary(bytes)) => match pb::Job::decode(bytes.as_slice()) {
+                Ok(job) => job,
+                Err(e) => return self.failure(context(format!("reply does not decode: {e}"))),
+            },
             Err(status)
                 if status.code() == Code::FailedPrecondition
                     && status.message().contains("already ended")
-                    && outcome.latency <= REJECT_BOUND =>
+                    && outcome.latency <= REJECT_BOUND
+                    && !from_paused =>
             {
                 self.mark(n, |j| j.ended = true);
+                if control == Control::Pause {
+                    lock(&self.stats).pauses_of_ended += 1;
+                }
+                return;
             }
             other => {
                 let what = match other {
                     Ok(_) => "a stream reply".to_owned(),
                     Err(s) => format!("{s:?}"),
                 };
-                self.failure(context(what));
+                return self.failure(context(what));
             }
+        };
+        if let Err(e) = check_change(control, &job, &job_id, outcome.latency, Some(&info), alone) {
+            return self.failure(context(e));
+        }
+        self.note(&job);
+        let state = pb::JobState::try_from(job.state).unwrap_or_default();
+        match control {
+            Control::Pause => {
+                let mut s = lock(&self.stats);
+                if is_ended(job.state) {
+                    s.pauses_of_ended += 1;
+                } else if job.reason == "paused by request before it ran" {
+                    s.pauses_before_run += 1;
+                } else if job.reason.starts_with("paused by request at step") {
+                    s.pauses_at_checkpoint += 1;
+                }
+                if outcome.latency > s.slowest_pause {
+                    s.slowest_pause = outcome.latency;
+                    s.slowest_pause_job = format!("{job_id}: {:?}", job.reason);
+                }
+                drop(s);
+                if state == pb::JobState::Paused && alone {
+                    let p = Paused {
+                        steps: job.steps_done,
+                        checkpoint_step: job.checkpoint_step,
+                        changes: ticket.sent + 1,
+                    };
+                    self.mark(n, |j| j.paused = Some(p));
+                }
+            }
+            Control::Resume => {
+                if from_paused {
+                    let queued = state == pb::JobState::Pending
+                        && job.reason == "resumed by request; waiting for a slot";
+                    if !queued && state != pb::JobState::Running && !is_ended(job.state) {
+                        return self.failure(context(format!(
+                            "resumed from PAUSED, it is {state:?} ({:?})",
+                            job.reason
+                        )));
+                    }
+                    lock(&self.stats).resumes_of_paused += 1;
+                }
+            }
+            Control::Stop => {
+                if from_paused {
+                    if job.reason != "stopped by request while paused" {
+                        return self.failure(context(format!(
+                            "stopped while PAUSED, its reason is {:?}",
+                            job.reason
+                        )));
+                    }
+                    lock(&self.stats).stops_of_paused += 1;
+                }
+                {
+                    let mut s = lock(&self.stats);
+                    if outcome.latency > s.slowest_stop {
+                        s.slowest_stop = outcome.latency;
+                        s.slowest_stop_job = format!("{job_id}: {}", cut(&info.request, 2000));
+                    }
+                    if job.started_at.is_some() && !info.ended && paused.is_none() {
+                        s.stops_of_running += 1;
+                    }
+                }
+                if state == pb::JobState::Stopped && job.started_at.is_some() {
+                    // Stopped before its learner existed, it never had a policy; stopped while
+                    // paused or pausing, it has none if the pause gave up the build.
+                    let unbuilt = self.job(n).is_some_and(|j| j.paused_unbuilt);
+                    let maybe_unbuilt = job.reason.contains("while its learner was being built")
+                        || job.reason.contains("while it was pausing")
+                        || (job.reason.contains("while paused") && unbuilt);
+                    let built = !maybe_unbuilt;
+                    self.act_after_stop(w, n, &info, built).await;
+                }
+            }
+        }
+    }
+
+    /// Before resuming a job it paused, the owner looks that it held still: PAUSED, at the
+    /// step and checkpoint it paused at (unless another state change came meanwhile).
+    async fn check_held(&self, w: usize, n: u64, paused: &Paused, info: &JobInfo) {
+        let request = pb::GetJobRequest {
+            job_id: format!("job-{n}"),
+        };
+        let outcome = send(
+            &self.grpc[w % 2],
+            Rpc::GetJob,
+            request.encode_to_vec(),
+            LIVE_STREAM_READ,
+        )
+        .await;
+        self.record(Rpc::GetJob, &outcome, false);
+        let job = match &outcome.result {
+            Ok(Got::Unary(b)) => pb::Job::decode(b.as_slice()).ok(),
+            _ => None,
+        };
+        let Some(info_now) = self.job(n) else { return };
+        if self.still_paused(n, &info_now).is_none() {
+            return;
+        }
+        let held = job.as_ref().is_some_and(|j| {
+            j.state == pb::JobState::Paused as i32
+                && j.steps_done == paused.steps
+                && j.checkpoint_step == paused.checkpoint_step
+        });
+        if held {
+            lock(&self.stats).pauses_held += 1;
+        } else {
+            self.failure(format!(
+                "job-{n}, paused by its owner at step {} (checkpoint {}), did not hold still: \
+                 {}\nit was started by: {}",
+                paused.steps,
+                paused.checkpoint_step,
+                match &job {
+                    Some(j) => format!(
+                        "state {}, steps {}, checkpoint {}, {:?}",
+                        j.state, j.steps_done, j.checkpoint_step, j.reason
+                    ),
+                    None => format!("{:?}", outcome.result.as_ref().map(|_| "undecodable")),
+                },
+                info.request
+            ));
         }
     }
 
@@ -2675,29 +2989,41 @@ impl Ctx {
         }
     }
 
-    /// Stops worker `w`'s jobs that are due at its case `case_no` (all of them at `None`).
-    async fn stop_due(&self, w: usize, case_no: Option<u64>) {
-        let due: Vec<u64> = lock(&self.jobs)
+    /// Makes worker `w`'s state changes of its jobs due at its case `case_no` (all of them at
+    /// `None`): by job, and for each pause, resume, stop.
+    async fn owner_due(&self, w: usize, case_no: Option<u64>) {
+        let due: Vec<(u64, Control)> = lock(&self.jobs)
             .iter()
-            .filter(|(_, j)| j.owner == w && !j.stopped && case_no.is_none_or(|c| j.stop_at <= c))
-            .map(|(&n, _)| n)
+            .filter(|(_, j)| j.owner == w)
+            .flat_map(|(&n, j)| {
+                j.due
+                    .iter()
+                    .filter(|&(_, &at)| case_no.is_none_or(|c| at <= c))
+                    .map(move |(&control, _)| (n, control))
+            })
             .collect();
-        for n in due {
-            self.owner_stop(w, n).await;
+        for (n, control) in due {
+            self.owner_change(w, n, control).await;
         }
     }
 }
 
 /// The job a request addresses, when its id is canonical.
 fn target_id(call: &Call) -> Option<u64> {
+    if let Some((_, id)) = call.control() {
+        return canonical(id);
+    }
     let id = match call {
         Call::Get(r) => &r.job_id,
-        Call::Stop(r) => &r.job_id,
         Call::Stream(r) => &r.job_id,
         Call::Act(r) => &r.job_id,
         Call::Export(r) => &r.job_id,
         _ => return None,
     };
+    canonical(id)
+}
+
+fn canonical(id: &str) -> Option<u64> {
     match id_form(id) {
         IdForm::Canonical(n) => Some(n),
         _ => None,
@@ -2770,20 +3096,28 @@ fn check_failed_reason(job_id: &str, state: i32, reason: &str) -> Result<(), Str
     ))
 }
 
-/// StopJob's reply: the job, ended, within the bound.
-fn check_stop(
+/// The reply of a state change: the job asked for, within the bound, in a state the change
+/// leaves it in. A stop ends the job; a pause leaves it PAUSED or ended, and a resume not
+/// PAUSED, unless another state change of the job, under way meanwhile (not `alone`), undid
+/// the effect before the reply.
+fn check_change(
+    control: Control,
     job: &pb::Job,
     asked: &str,
     latency: Duration,
     info: Option<&JobInfo>,
+    alone: bool,
 ) -> Result<(), String> {
-    let bound = info.map_or(BIG_STOP_BOUND, |j| j.stop_bound);
+    let bound = control.bound(info);
     if job.job_id != asked {
-        return Err(format!("asked to stop {asked:?}, got {:?}", job.job_id));
+        return Err(format!(
+            "asked to {control:?} {asked:?}, got {:?}",
+            job.job_id
+        ));
     }
     if latency > bound {
         return Err(format!(
-            "StopJob took {} ms, past its bound of {} ms (state {}, reason {:?})",
+            "{control:?} took {} ms, past its bound of {} ms (state {}, reason {:?})",
             latency.as_millis(),
             bound.as_millis(),
             job.state,
@@ -2791,12 +3125,40 @@ fn check_stop(
         ));
     }
     check_failed(job)?;
-    if !is_ended(job.state) {
+    let paused = job.state == pb::JobState::Paused as i32;
+    let fits = match control {
+        Control::Stop => is_ended(job.state),
+        Control::Pause => is_ended(job.state) || paused || !alone,
+        Control::Resume => !paused || !alone,
+    };
+    if !fits {
         return Err(format!(
-            "StopJob returned the job in state {} ({:?}) after {} ms",
+            "{control:?} returned the job in state {} ({:?}) after {} ms",
             job.state,
             job.reason,
             latency.as_millis()
+        ));
+    }
+    if paused {
+        check_paused(job)?;
+    }
+    Ok(())
+}
+
+/// A PAUSED job: not ended, paused by request, and if at a checkpoint, at its own step.
+fn check_paused(job: &pb::Job) -> Result<(), String> {
+    if job.ended_at.is_some() || !job.reason.starts_with("paused by request") {
+        return Err(format!(
+            "{} is PAUSED with reason {:?}, ended_at {:?}",
+            job.job_id, job.reason, job.ended_at
+        ));
+    }
+    if let Some(at) = job.reason.strip_prefix("paused by request at step ")
+        && (at != job.checkpoint_step.to_string() || job.steps_done != job.checkpoint_step)
+    {
+        return Err(format!(
+            "{} is {:?} with steps_done {} and checkpoint_step {}",
+            job.job_id, job.reason, job.steps_done, job.checkpoint_step
         ));
     }
     Ok(())
@@ -3016,10 +3378,10 @@ fn worker(
             shrinking.store(true, Ordering::Relaxed);
             ctx.abort.store(true, Ordering::Relaxed);
         }
-        handle.block_on(ctx.stop_due(w, Some(n)));
+        handle.block_on(ctx.owner_due(w, Some(n)));
         checked
     });
-    handle.block_on(ctx.stop_due(w, None));
+    handle.block_on(ctx.owner_due(w, None));
     result.map_err(|e| {
         ctx.abort.store(true, Ordering::Relaxed);
         format!("worker {w} (DOJO_FUZZ_SEED={seed}): {e}")
@@ -3071,6 +3433,7 @@ fn fuzz(requests: u32) {
         created_max: AtomicU64::new(0),
         starts_in_flight: AtomicU64::new(0),
         jobs: Mutex::new(BTreeMap::new()),
+        changes: Mutex::new(HashMap::new()),
         keys: Mutex::new(HashMap::new()),
         stats: Mutex::new(Stats::default()),
         failures: Mutex::new(Vec::new()),
@@ -3132,6 +3495,23 @@ fn fuzz(requests: u32) {
         "only {} stops of running jobs",
         s.stops_of_running
     );
+    for (what, n, least) in [
+        (
+            "pauses of running jobs",
+            s.pauses_at_checkpoint,
+            requests / 1000,
+        ),
+        ("pauses before running", s.pauses_before_run, requests / 200),
+        (
+            "checks that a paused job held still",
+            s.pauses_held,
+            requests / 200,
+        ),
+        ("resumes from PAUSED", s.resumes_of_paused, requests / 200),
+        ("stops from PAUSED", s.stops_of_paused, requests / 500),
+    ] {
+        assert!(n >= u64::from(least), "only {n} {what}");
+    }
     drop(s);
     drop(server);
 }
@@ -3139,11 +3519,15 @@ fn fuzz(requests: u32) {
 /// After the workers: every job ended, nothing left PENDING or RUNNING, the server alive.
 async fn finish(ctx: &Ctx, server: &Server) {
     for w in 0..WORKERS {
-        ctx.stop_due(w, None).await;
+        ctx.owner_due(w, None).await;
     }
     // Every job the workers started has been stopped and answered ended: one look.
     let mut left = Vec::new();
-    for state in [pb::JobState::Pending, pb::JobState::Running] {
+    for state in [
+        pb::JobState::Pending,
+        pb::JobState::Running,
+        pb::JobState::Paused,
+    ] {
         let request = pb::ListJobsRequest {
             state: state as i32,
             page_size: 1000,
@@ -3169,7 +3553,9 @@ async fn finish(ctx: &Ctx, server: &Server) {
         }
     }
     if !left.is_empty() {
-        ctx.failure(format!("jobs left PENDING or RUNNING at the end: {left:?}"));
+        ctx.failure(format!(
+            "jobs left PENDING, RUNNING or PAUSED at the end: {left:?}"
+        ));
     }
     let health = send(
         &ctx.grpc[1],
@@ -3220,7 +3606,7 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
     let _ = writeln!(
         out,
         "api_fuzz: seed {seed} (DOJO_FUZZ_SEED), {requests} requests asked, {} generated \
-         (shrinking included) + {} made by the test (owner stops, Act after stop, final \
+         (shrinking included) + {} made by the test (owner pauses, resumes and stops, Act after stop, final \
          checks); {} workers; fuzzing {:.1} s, total {:.1} s",
         s.cases,
         s.extra,
@@ -3239,6 +3625,20 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
         s.raw_malformed,
         s.stream_events,
         s.oversized_exports
+    );
+    let _ = writeln!(
+        out,
+        "owner pauses: PAUSED at a checkpoint {}, before running {}, ended first {}; held \
+         still until resumed {}; resumes from PAUSED {}; stops from PAUSED {}; slowest owner \
+         pause {} ms, of {}",
+        s.pauses_at_checkpoint,
+        s.pauses_before_run,
+        s.pauses_of_ended,
+        s.pauses_held,
+        s.resumes_of_paused,
+        s.stops_of_paused,
+        s.slowest_pause.as_millis(),
+        s.slowest_pause_job
     );
     let _ = writeln!(
         out,
