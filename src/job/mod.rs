@@ -335,8 +335,8 @@ impl Manager {
     /// Asks a job to pause. A PENDING job in the queue is PAUSED at once; a RUNNING one, or a
     /// PENDING one its runner has taken from the queue (it restores its checkpoint before it
     /// is RUNNING), checkpoints after its current unit (or, past [`STOP_GRACE`], keeps the
-    /// checkpoint it has) and frees its slot ([`Manager::wait_settled`] waits for that). A PAUSED job is returned as it is. Blocking:
-    /// it writes to the store.
+    /// checkpoint it has) and frees its slot ([`Manager::wait_settled`] waits for that). A
+    /// PAUSED job is returned as it is. Blocking: it writes to the store.
     pub fn pause(&self, id: u64) -> Result<JobRecord, JobError> {
         let job = self.shared.job(id)?;
         let mut sched = lock(&self.shared.sched);
@@ -388,6 +388,13 @@ impl Manager {
         let mut sched = lock(&self.shared.sched);
         let record = job.record();
         match record.state {
+            // A StopJob reached it while it was checkpointing for the pause; `finished` ends it.
+            JobState::Paused if job.stop_request() == StopRequest::User => {
+                return Err(JobError::FailedPrecondition(format!(
+                    "{} is still pausing and a StopJob of it is under way; it ends STOPPED",
+                    public_id(id)
+                )));
+            }
             JobState::Paused => {}
             JobState::Pending | JobState::Running if job.stop_request() == StopRequest::Pause => {
                 return Err(JobError::FailedPrecondition(format!(

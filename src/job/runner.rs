@@ -68,10 +68,10 @@ pub(super) fn run(shared: Arc<Shared>, job: Arc<JobHandle>) {
     record_end(&shared, &job, state, reason, release);
 }
 
-/// Records the job's end (or its pause). When the store refuses (a full disk), the job ends FAILED in memory
-/// at once, for GetJob and every stream, its slot is freed, and this thread keeps trying to
-/// record the end until the store takes it or the server shuts down (the job then stays
-/// RUNNING in the store and resumes from its checkpoint at the next start).
+/// Records the job's end (or its pause). When the store refuses (a full disk), the job ends
+/// FAILED in memory at once, for GetJob and every stream, its slot is freed, and this thread
+/// keeps trying to record the end until the store takes it or the server shuts down (the job
+/// then stays RUNNING in the store and resumes from its checkpoint at the next start).
 fn record_end(
     shared: &Shared,
     job: &JobHandle,
