@@ -8,6 +8,7 @@
 
 use std::time::Instant;
 
+use dojo_envs::lunar_lander::heuristic;
 use dojo_envs::{EnvRng, Params, ResetOptions, make, make_vec};
 use rand::{RngExt, SeedableRng};
 
@@ -16,22 +17,6 @@ const STEPS: usize = 100_000;
 fn actions(n: usize) -> Vec<f32> {
     let mut rng = EnvRng::seed_from_u64(7);
     (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
-}
-
-/// Gymnasium's `heuristic` from `box2d/lunar_lander.py`, continuous form.
-fn heuristic(s: &[f32]) -> [f32; 2] {
-    let angle_targ = (s[0] * 0.5 + s[2]).clamp(-0.4, 0.4);
-    let hover_targ = 0.55 * s[0].abs();
-    let mut angle_todo = (angle_targ - s[4]) * 0.5 - s[5];
-    let mut hover_todo = (hover_targ - s[1]) * 0.5 - s[3] * 0.5;
-    if s[6] != 0.0 || s[7] != 0.0 {
-        angle_todo = 0.0;
-        hover_todo = -s[3] * 0.5;
-    }
-    [
-        (hover_todo * 20.0 - 1.0).clamp(-1.0, 1.0),
-        (-angle_todo * 20.0).clamp(-1.0, 1.0),
-    ]
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

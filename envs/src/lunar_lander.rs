@@ -930,6 +930,23 @@ impl Physics for LunarLander {
     }
 }
 
+/// Gymnasium's hand-written controller (`heuristic` in `box2d/lunar_lander.py`, continuous
+/// form): the action for observation `s`. Tests, probes and benchmarks fly with it.
+pub fn heuristic(s: &[f32]) -> [f32; 2] {
+    let angle_targ = (s[0] * 0.5 + s[2]).clamp(-0.4, 0.4);
+    let hover_targ = 0.55 * s[0].abs();
+    let mut angle_todo = (angle_targ - s[4]) * 0.5 - s[5];
+    let mut hover_todo = (hover_targ - s[1]) * 0.5 - s[3] * 0.5;
+    if s[6] != 0.0 || s[7] != 0.0 {
+        angle_todo = 0.0;
+        hover_todo = -s[3] * 0.5;
+    }
+    [
+        (hover_todo * 20.0 - 1.0).clamp(-1.0, 1.0),
+        (-angle_todo * 20.0).clamp(-1.0, 1.0),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use rand::SeedableRng;
@@ -938,19 +955,7 @@ mod tests {
 
     /// Gymnasium's `heuristic` from `box2d/lunar_lander.py`, continuous form.
     fn heuristic(s: &[f64; 8]) -> [f32; 2] {
-        let s: Vec<f32> = s.iter().map(|&x| x as f32).collect();
-        let angle_targ = (s[0] * 0.5 + s[2]).clamp(-0.4, 0.4);
-        let hover_targ = 0.55 * s[0].abs();
-        let mut angle_todo = (angle_targ - s[4]) * 0.5 - s[5];
-        let mut hover_todo = (hover_targ - s[1]) * 0.5 - s[3] * 0.5;
-        if s[6] != 0.0 || s[7] != 0.0 {
-            angle_todo = 0.0;
-            hover_todo = -s[3] * 0.5;
-        }
-        [
-            (hover_todo * 20.0 - 1.0).clamp(-1.0, 1.0),
-            (-angle_todo * 20.0).clamp(-1.0, 1.0),
-        ]
+        super::heuristic(&s.map(|x| x as f32))
     }
 
     fn config(flight_substeps: usize) -> Config {

@@ -1,27 +1,12 @@
 //! `LunarLanderContinuous-v3`: Gymnasium's own heuristic lands it, a random policy crashes it,
 //! observations stay in bounds, seeds reproduce, and the API rules hold.
 
+use dojo_envs::lunar_lander::heuristic;
 use dojo_envs::{Env, EnvError, EnvRng, Params, ResetOptions, make, make_vec};
 use rand::{RngExt, SeedableRng};
 
 const ID: &str = "LunarLanderContinuous-v3";
 const EPISODES: u64 = 100;
-
-/// Gymnasium's `heuristic` from `box2d/lunar_lander.py`, continuous form.
-fn heuristic(s: &[f32]) -> [f32; 2] {
-    let angle_targ = (s[0] * 0.5 + s[2]).clamp(-0.4, 0.4);
-    let hover_targ = 0.55 * s[0].abs();
-    let mut angle_todo = (angle_targ - s[4]) * 0.5 - s[5];
-    let mut hover_todo = (hover_targ - s[1]) * 0.5 - s[3] * 0.5;
-    if s[6] != 0.0 || s[7] != 0.0 {
-        angle_todo = 0.0;
-        hover_todo = -s[3] * 0.5;
-    }
-    [
-        (hover_todo * 20.0 - 1.0).clamp(-1.0, 1.0),
-        (-angle_todo * 20.0).clamp(-1.0, 1.0),
-    ]
-}
 
 /// What an episode did.
 #[derive(Debug, Clone, PartialEq)]
