@@ -157,6 +157,26 @@ impl JobHandle {
         Ok(())
     }
 
+    /// Records a change to `state` for `reason` (an end also stamps `ended_ms`).
+    pub fn change_state(
+        &self,
+        store: &Store,
+        state: JobState,
+        reason: String,
+    ) -> Result<(), JobError> {
+        let kind = EventKind::State {
+            state,
+            reason: reason.clone(),
+        };
+        self.emit(store, kind, |r| {
+            r.state = state;
+            r.reason = reason;
+            if state.is_terminal() {
+                r.ended_ms = Some(now_ms());
+            }
+        })
+    }
+
     /// Ends the job FAILED in memory only, because the store refused to record its end with
     /// `error`: readers see it at once, and the runner records it once the store takes writes.
     pub fn end_unrecorded(&self, reason: &str, error: &JobError) {

@@ -296,18 +296,7 @@ impl Manager {
                 "stopped by request before it ran"
             }
             .to_owned();
-            job.emit(
-                &self.shared.store,
-                EventKind::State {
-                    state: JobState::Stopped,
-                    reason: reason.clone(),
-                },
-                |r| {
-                    r.state = JobState::Stopped;
-                    r.reason = reason;
-                    r.ended_ms = Some(now_ms());
-                },
-            )?;
+            job.change_state(&self.shared.store, JobState::Stopped, reason)?;
             drop(sched);
             return Ok(job.record());
         }
@@ -355,17 +344,7 @@ impl Manager {
         if let Some(pos) = sched.queue.iter().position(|&q| q == id) {
             sched.queue.remove(pos);
             let reason = "paused by request before it ran".to_owned();
-            job.emit(
-                &self.shared.store,
-                EventKind::State {
-                    state: JobState::Paused,
-                    reason: reason.clone(),
-                },
-                |r| {
-                    r.state = JobState::Paused;
-                    r.reason = reason;
-                },
-            )?;
+            job.change_state(&self.shared.store, JobState::Paused, reason)?;
             drop(sched);
             return Ok(job.record());
         }
@@ -424,17 +403,7 @@ impl Manager {
             )));
         }
         let reason = "resumed by request; waiting for a slot".to_owned();
-        job.emit(
-            &self.shared.store,
-            EventKind::State {
-                state: JobState::Pending,
-                reason: reason.clone(),
-            },
-            |r| {
-                r.state = JobState::Pending;
-                r.reason = reason;
-            },
-        )?;
+        job.change_state(&self.shared.store, JobState::Pending, reason)?;
         // The pause's runner may not have freed its slot yet; `schedule` starts the job only
         // once it has.
         job.clear_stop();
@@ -582,18 +551,8 @@ impl Shared {
             if !lock(&self.sched).queue.contains(&id) {
                 continue;
             }
-            let reason = "waiting to resume after a server restart";
-            let recorded = job.emit(
-                &self.store,
-                EventKind::State {
-                    state: JobState::Pending,
-                    reason: reason.into(),
-                },
-                |r| {
-                    r.state = JobState::Pending;
-                    r.reason = reason.into();
-                },
-            );
+            let reason = "waiting to resume after a server restart".to_owned();
+            let recorded = job.change_state(&self.store, JobState::Pending, reason);
             // Only a label: the job waits in the queue whether or not it is recorded.
             if let Err(e) = recorded {
                 eprintln!("dojo: {}: cannot record that it waits: {e}", public_id(id));
@@ -663,18 +622,7 @@ impl Shared {
             && !sched.queue.contains(&id)
         {
             let reason = "stopped by request while it was pausing".to_owned();
-            let stopped = job.emit(
-                &self.store,
-                EventKind::State {
-                    state: JobState::Stopped,
-                    reason: reason.clone(),
-                },
-                |r| {
-                    r.state = JobState::Stopped;
-                    r.reason = reason;
-                    r.ended_ms = Some(now_ms());
-                },
-            );
+            let stopped = job.change_state(&self.store, JobState::Stopped, reason);
             // The job stays PAUSED, which a second StopJob ends.
             if let Err(e) = stopped {
                 eprintln!("dojo: {}: cannot record its stop: {e}", public_id(id));
