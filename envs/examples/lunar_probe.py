@@ -340,10 +340,64 @@ def exp_noisy(env, n=40):
             mu, sd, outs.count("+"), outs.count("-"), outs.count("T"), n, np.mean(lens), np.mean(rets)))
 
 
+def exp_drop(env, n=20):
+    """Hover still at a height, then cut the engines: outcome by impact speed, upright, no drift."""
+    for h in (0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2):
+        outs, vys, vxs, angles, mins, early = [], [], [], [], [], 0
+        for seed in range(n):
+            s, _ = env.reset(seed=seed)
+            done = False
+            for _ in range(300):
+                s, r, term, trunc, _ = env.step(hover(s, h).astype(np.float32))
+                if term or trunc:
+                    done = True
+                    break
+            if done or s[6] or s[7]:
+                early += 1
+                continue
+            vxs.append(abs(s[2] * VX))
+            angles.append(abs(s[4]))
+            vy, low = None, s[1]
+            for _ in range(600):
+                s, r, term, trunc, _ = env.step(np.array([-1, 0], dtype=np.float32))
+                if vy is None and (s[6] or s[7]):
+                    vy = s[3] * VY
+                low = min(low, s[1])
+                if term or trunc:
+                    break
+            vys.append(vy if vy is not None else float("nan"))
+            mins.append(low * ALT)
+            outs.append(outcome(r, term, trunc))
+        ok = lambda xs: "%.3f" % np.nanmean(xs) if len(xs) else "nan"
+        print("drop h %.2f vy_at_contact %s land %d crash %d other %d early %d |vx|_at_cut %s |angle|_at_cut %s "
+              "min_alt_m %s" % (h, ok(vys), outs.count("+"), outs.count("-"),
+                                len(outs) - outs.count("+") - outs.count("-"), early, ok(vxs), ok(angles), ok(mins)))
+
+
+def exp_droptrace(env):
+    """One drop of `exp_drop` step by step (DROP_H, DROP_SEED, DROP_TILT in the environment)."""
+    import os
+    h = float(os.environ.get("DROP_H", 0.95))
+    seed = int(os.environ.get("DROP_SEED", 0))
+    tilt = float(os.environ.get("DROP_TILT", 0.0))
+    s, _ = env.reset(seed=seed)
+    for t in range(300):
+        a = hover(s, h)
+        if tilt and t >= 270:
+            a[1] = float(np.clip(-((tilt - s[4]) * 0.5 - s[5]) * 20, -1, 1))
+        s, *_ = env.step(a.astype(np.float32))
+    for t in range(60):
+        s, r, term, trunc, _ = env.step(np.array([-1, 0], dtype=np.float32))
+        print("%3d alt %7.4f vy %7.3f ang %7.4f w %7.3f legs %d%d r %.1f" % (
+            t, s[1] * ALT, s[3] * VY, s[4], s[5] * OM, s[6], s[7], r))
+        if term or trunc:
+            break
+
+
 EXPS = {
     "constants": exp_constants, "fuel": exp_fuel, "impulse": exp_impulse, "reset": exp_reset,
     "hover": exp_hover, "heuristic": exp_heuristic, "sleep": exp_sleep, "touchdown": exp_touchdown,
-    "random": exp_random, "noisy": exp_noisy,
+    "random": exp_random, "noisy": exp_noisy, "drop": exp_drop, "droptrace": exp_droptrace,
 }
 
 

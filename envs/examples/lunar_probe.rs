@@ -723,6 +723,102 @@ fn exp_trace(p: &mut Probe) {
     );
 }
 
+/// Hover still at a height, then cut the engines: outcome by impact speed, upright, no drift.
+fn exp_drop(p: &mut Probe) {
+    let n = 20;
+    for h in [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2] {
+        let (mut outs, mut vys, mut vxs, mut angles, mut mins) =
+            (vec![], vec![], vec![], vec![], vec![]);
+        let mut early = 0;
+        for seed in 0..n {
+            let mut s = p.reset(seed);
+            let mut done = false;
+            for _ in 0..300 {
+                let (s2, _, term, trunc) = p.step(hover(&s, h));
+                s = s2;
+                if term || trunc {
+                    done = true;
+                    break;
+                }
+            }
+            if done || s[6] != 0.0 || s[7] != 0.0 {
+                early += 1;
+                continue;
+            }
+            vxs.push((s[2] * VX).abs());
+            angles.push(s[4].abs());
+            let (mut vy, mut low) = (None, s[1]);
+            let (mut r, mut term, mut trunc) = (0.0, false, false);
+            for _ in 0..600 {
+                let (s2, r2, term2, trunc2) = p.step([-1.0, 0.0]);
+                (s, r, term, trunc) = (s2, r2, term2, trunc2);
+                if vy.is_none() && (s[6] != 0.0 || s[7] != 0.0) {
+                    vy = Some(s[3] * VY);
+                }
+                low = low.min(s[1]);
+                if term || trunc {
+                    break;
+                }
+            }
+            if let Some(v) = vy {
+                vys.push(v);
+            }
+            mins.push(low * ALT);
+            outs.push(outcome(r, term, trunc));
+        }
+        let other = outs.len() - count(&outs, '+') - count(&outs, '-');
+        println!(
+            "drop h {h:.2} vy_at_contact {} land {} crash {} other {other} early {early} |vx|_at_cut {} \
+             |angle|_at_cut {} min_alt_m {}",
+            ok(&vys),
+            count(&outs, '+'),
+            count(&outs, '-'),
+            ok(&vxs),
+            ok(&angles),
+            ok(&mins)
+        );
+    }
+}
+
+/// One drop of `exp_drop` step by step (`DROP_H`, `DROP_SEED` in the environment).
+fn exp_droptrace(p: &mut Probe) {
+    let var = |name: &str, default: f64| {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let (h, seed, tilt) = (
+        var("DROP_H", 0.95),
+        var("DROP_SEED", 0.0) as u64,
+        var("DROP_TILT", 0.0),
+    );
+    let mut s = p.reset(seed);
+    for t in 0..300 {
+        let mut a = hover(&s, h);
+        if tilt != 0.0 && t >= 270 {
+            a[1] = clip(-((tilt - s[4]) * 0.5 - s[5]) * 20.0);
+        }
+        s = p.step(a).0;
+    }
+    for t in 0..60 {
+        let (s2, r, term, trunc) = p.step([-1.0, 0.0]);
+        s = s2;
+        println!(
+            "{t:3} alt {:7.4} vy {:7.3} ang {:7.4} w {:7.3} legs {}{} r {r:.1}",
+            s[1] * ALT,
+            s[3] * VY,
+            s[4],
+            s[5] * OM,
+            s[6],
+            s[7]
+        );
+        if term || trunc {
+            break;
+        }
+    }
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut p = Probe {
         env: make("LunarLanderContinuous-v3", &Params::new())?,
@@ -739,6 +835,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "noisy",
         "pulse",
         "rest",
+        "drop",
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     let names: Vec<&str> = if args.is_empty() {
@@ -759,6 +856,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "noisy" => exp_noisy(&mut p),
             "pulse" => exp_pulse(&mut p),
             "rest" => exp_rest(&mut p),
+            "drop" => exp_drop(&mut p),
+            "droptrace" => exp_droptrace(&mut p),
             "trace" => exp_trace(&mut p),
             "constants" => println!("constants (Box2D only)"),
             other => return Err(format!("unknown experiment {other}").into()),
