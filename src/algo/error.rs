@@ -27,6 +27,19 @@ pub enum LearnError {
         /// Comma-separated names.
         allowed: String,
     },
+    /// A hyperparameter that cannot change during a run (UpdateJob), or no hyperparameter at
+    /// all; the message lists those that can change.
+    #[error("{}", unchangeable(.algo, .name, *.known, .changeable))]
+    Unchangeable {
+        /// Algorithm.
+        algo: &'static str,
+        /// The name given.
+        name: String,
+        /// Whether it is a hyperparameter of the algorithm at all.
+        known: bool,
+        /// Comma-separated names of those that can change.
+        changeable: String,
+    },
     /// A hyperparameter with a value of the wrong type or out of range.
     #[error("{algo}: hyperparameter {name} = {value} is invalid; allowed: {allowed}")]
     InvalidHyperparameter {
@@ -88,6 +101,21 @@ pub enum LearnError {
         /// The value.
         value: f32,
     },
+}
+
+/// The message of [`LearnError::Unchangeable`].
+fn unchangeable(algo: &str, name: &str, known: bool, changeable: &str) -> String {
+    if known {
+        format!(
+            "{algo}: hyperparameter {} cannot change during a run; those that can: {changeable}",
+            shorten(name)
+        )
+    } else {
+        format!(
+            "{algo} has no hyperparameter {:?}; those that can change during a run: {changeable}",
+            shorten(name)
+        )
+    }
 }
 
 impl LearnError {

@@ -40,8 +40,19 @@ pub trait Config: Serialize + DeserializeOwned + Default + Clone {
     /// Algorithm name for messages.
     const ALGO: &'static str;
 
+    /// The hyperparameters a running job may change between two units (UpdateJob); every
+    /// other one shapes networks, buffers or the loop and is fixed for the run.
+    const CHANGEABLE: &'static [&'static str];
+
     /// The zoo preset for an environment id (empty when the zoo has none).
     fn preset(env_id: &str) -> HyperParams;
+
+    /// Refuses a change from `self` to `new` that the running learner cannot make, beyond
+    /// what [`Config::visit`] says of `new` alone (SAC: a tuned `ent_coef` cannot become a
+    /// fixed one). Only fields in [`Config::CHANGEABLE`] differ between the two.
+    fn check_change(&self, _new: &Self) -> Result<(), LearnError> {
+        Ok(())
+    }
 
     /// Declares every field, with its value and what it allows, to `v`, then the rules that
     /// tie fields together. This is the one list of ranges: the range check
@@ -289,6 +300,96 @@ pub fn resolve<C: Config>(env_id: &str, overrides: &HyperParams) -> Result<C, Le
         .map_err(|e| LearnError::bad_checkpoint(format!("config does not deserialise: {e}")))?;
     config.validate()?;
     Ok(config)
+}
+
+/// One setting's change, as UpdateJob records it: name, value before, value after (as JSON,
+/// the form the spec and `resolved_hyperparams` show).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Change {
+    /// SB3 hyperparameter name, or the job setting's name (`total_steps`).
+    pub name: String,
+    /// Value before the change (`null` for an unset `stop_score`).
+    pub from: Value,
+    /// Value after it.
+    pub to: Value,
+}
+
+impl fmt::Display for Change {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        // Strings unquoted, so a schedule reads as people write it: lin_0.00073 -> 0.0003.
+        let shown = |v: &Value| match v {
+            Value::String(s) => shorten(s).into_owned(),
+            v => shorten(&v.to_string()).into_owned(),
+        };
+        write!(
+            f,
+            "{} {} -> {}",
+            self.name,
+            shown(&self.from),
+            shown(&self.to)
+        )
+    }
+}
+
+/// A config with `changes` applied to a run's `overrides`: the new config, the new overrides,
+/// and what differs from `current` (the config `overrides` resolve to), in name order.
+#[derive(Debug, Clone)]
+pub struct Retuned<C> {
+    /// The configuration after the change.
+    pub config: C,
+    /// The run's overrides with the changes merged in.
+    pub overrides: HyperParams,
+    /// Each changed field with its old and new value (a name set to its value is left out).
+    pub changes: Vec<Change>,
+}
+
+/// Applies `changes` to a run configured by `overrides` (resolving to `current`) on `env_id`:
+/// every name must be in [`Config::CHANGEABLE`] (an unknown or fixed one is refused listing
+/// those that can change), and the merged overrides are resolved and range-checked exactly as
+/// at the start of a run, then [`Config::check_change`] has its say.
+pub fn retune<C: Config>(
+    env_id: &str,
+    overrides: &HyperParams,
+    current: &C,
+    changes: &HyperParams,
+) -> Result<Retuned<C>, LearnError> {
+    if let Some(name) = changes
+        .keys()
+        .find(|name| !C::CHANGEABLE.contains(&name.as_str()))
+    {
+        return Err(LearnError::Unchangeable {
+            algo: C::ALGO,
+            name: name.clone(),
+            known: field_names::<C>().contains(name),
+            changeable: C::CHANGEABLE.join(", "),
+        });
+    }
+    let mut merged = overrides.clone();
+    merged.extend(changes.iter().map(|(k, v)| (k.clone(), v.clone())));
+    let config: C = resolve(env_id, &merged)?;
+    current.check_change(&config)?;
+    let (before, after) = (to_json(current), to_json(&config));
+    let changes = changes
+        .keys()
+        .filter_map(|name| {
+            let (from, to) = (before.get(name)?, after.get(name)?);
+            (from != to).then(|| Change {
+                name: name.clone(),
+                from: from.clone(),
+                to: to.clone(),
+            })
+        })
+        .collect();
+    Ok(Retuned {
+        config,
+        overrides: merged,
+        changes,
+    })
+}
+
+/// A config as a JSON object (`Null` if it does not serialise, which configs always do).
+fn to_json<C: Config>(config: &C) -> Value {
+    serde_json::to_value(config).unwrap_or_default()
 }
 
 /// Turns serde's "invalid type: string \"x\", expected f32" into "expected f32": the fallback

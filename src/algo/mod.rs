@@ -32,7 +32,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 pub use error::LearnError;
-pub use hyper::{HyperParams, Schedule};
+pub use hyper::{Change, HyperParams, Schedule};
 pub use interrupt::Interrupt;
 pub use metrics::{EpisodeMetrics, EvalMetrics, MetricsSink, VecSink};
 
@@ -157,6 +157,55 @@ pub trait Learner: Send {
 
     /// The whole training state (networks, optimisers, replay buffer, counters, RNG) as bytes.
     fn save(&self) -> Result<Vec<u8>, LearnError>;
+
+    /// Changes hyperparameters between two units (UpdateJob): only those of the algorithm's
+    /// `CHANGEABLE` list, each checked as at the start of a run ([`hyper::retune`]). The new
+    /// values are in the spec and config from then on, so [`Learner::save`] carries them.
+    /// Returns what differs; on an error nothing has changed.
+    fn update_hyperparams(&mut self, changes: &HyperParams) -> Result<Vec<Change>, LearnError>;
+
+    /// Changes the run's budget. Schedules (`"lin_<start>"`) are a function of the progress
+    /// `steps / total_steps` with the budget of the moment, as SB3's `progress_remaining`: a
+    /// changed budget moves the value to where a run started with that budget would be.
+    fn set_total_steps(&mut self, total_steps: u64);
+}
+
+/// The hyperparameters a running job of `algo` may change (UpdateJob).
+pub fn changeable_hyperparameters(algo: Algo) -> &'static [&'static str] {
+    use hyper::Config;
+    match algo {
+        Algo::Ddpg => ddpg::DdpgConfig::CHANGEABLE,
+        Algo::Td3 => td3::Td3Config::CHANGEABLE,
+        Algo::Sac => sac::SacConfig::CHANGEABLE,
+        Algo::Ppo => ppo::PpoConfig::CHANGEABLE,
+    }
+}
+
+/// What `changes` would make of a run of `spec`, checked as a running learner checks them
+/// ([`Learner::update_hyperparams`]), without one: the full configuration after the change
+/// (for `resolved_hyperparams`) and what differs. For accepting an UpdateJob before the
+/// learner, maybe not in memory, takes it.
+pub fn check_update(
+    spec: &LearnerSpec,
+    changes: &HyperParams,
+) -> Result<(serde_json::Value, Vec<Change>), LearnError> {
+    fn run<C: hyper::Config>(
+        spec: &LearnerSpec,
+        changes: &HyperParams,
+    ) -> Result<(serde_json::Value, Vec<Change>), LearnError> {
+        let current: C = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+        let r = hyper::retune(&spec.env_id, &spec.hyperparams, &current, changes)?;
+        Ok((
+            serde_json::to_value(r.config).unwrap_or_default(),
+            r.changes,
+        ))
+    }
+    match spec.algo {
+        Algo::Ddpg => run::<ddpg::DdpgConfig>(spec, changes),
+        Algo::Td3 => run::<td3::Td3Config>(spec, changes),
+        Algo::Sac => run::<sac::SacConfig>(spec, changes),
+        Algo::Ppo => run::<ppo::PpoConfig>(spec, changes),
+    }
 }
 
 /// Builds a fresh learner.

@@ -70,6 +70,17 @@ impl ActionNoise {
         }
     }
 
+    /// The noise's standard deviation (OU: its diffusion scale).
+    pub fn sigma(&self) -> f32 {
+        self.sigma
+    }
+
+    /// Changes the standard deviation for the following samples (UpdateJob's `noise_std`); an
+    /// OU process keeps its state, so the noise changes scale without a jump.
+    pub fn set_sigma(&mut self, sigma: f32) {
+        self.sigma = sigma;
+    }
+
     /// Restarts the process at the start of an episode (the handbook forgets this; SB3 does it).
     pub fn reset(&mut self) {
         self.state.fill(0.0);

@@ -38,7 +38,7 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::{RolloutBatch, RolloutBuffer, RolloutStep};
 use crate::nn::{Activation, Adam, AdamConfig, Init, Mlp, MlpCache, NnError, clip_grad_norm_many};
 
-use super::hyper::{self, Config, HyperParams, Schedule, Validator};
+use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::{LearnRng, standard_normal};
 use super::off_policy::{self, finite};
@@ -162,8 +162,20 @@ impl Default for PpoConfig {
     }
 }
 
+/// What a running PPO job may change (UpdateJob): the step size or its schedule, the clip
+/// range or its schedule, the entropy coefficient, the early-stopping KL and the epochs per
+/// rollout.
+pub const CHANGEABLE: &[&str] = &[
+    "learning_rate",
+    "clip_range",
+    "ent_coef",
+    "target_kl",
+    "n_epochs",
+];
+
 impl Config for PpoConfig {
     const ALGO: &'static str = "ppo";
+    const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
 
     /// rl-baselines3-zoo's PPO settings. The zoo's Pendulum entry also sets `use_sde`, which
     /// dojo does not implement; CartPole's is the discrete CartPole-v1 entry, used here for the
@@ -1117,6 +1129,23 @@ impl Learner for Ppo {
         w.meta("env_state", &hex_encode(&self.env.save_state()?))?;
         Ok(w.into_bytes()?)
     }
+
+    fn update_hyperparams(&mut self, changes: &HyperParams) -> Result<Vec<Change>, LearnError> {
+        let r = hyper::retune(
+            &self.spec.env_id,
+            &self.spec.hyperparams,
+            &self.config,
+            changes,
+        )?;
+        // Every changeable field is read from the config when a rollout's update begins.
+        self.config = r.config;
+        self.spec.hyperparams = r.overrides;
+        Ok(r.changes)
+    }
+
+    fn set_total_steps(&mut self, total_steps: u64) {
+        self.spec.total_steps = total_steps;
+    }
 }
 
 /// Bytes as lowercase hex, for the environment state in the checkpoint's JSON metadata.
@@ -1143,4 +1172,101 @@ fn hex_decode(text: &str) -> Result<Vec<u8>, LearnError> {
             Ok((digit(pair[0])? * 16 + digit(pair[1])?) as u8)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    /// A tiny PPO Pendulum learner: rollouts of 2 x 64 steps, minibatches of 32, 3 epochs.
+    fn learner() -> Ppo {
+        Ppo::new(LearnerSpec {
+            algo: super::super::Algo::Ppo,
+            env_id: "Pendulum-v1".into(),
+            env_params: Default::default(),
+            hyperparams: hyper::params([
+                ("net_arch", json!([16, 16])),
+                ("n_envs", json!(2)),
+                ("n_steps", json!(64)),
+                ("batch_size", json!(32)),
+                ("n_epochs", json!(3)),
+                ("learning_rate", json!(1e-3)),
+            ]),
+            seed: 3,
+            total_steps: 10_000,
+        })
+        .expect("build")
+    }
+
+    /// One rollout and its update, with the update's statistics.
+    fn unit(l: &mut Ppo) -> UpdateStats {
+        let interrupt = Interrupt::new();
+        l.collect_rollout(&interrupt).expect("rollout");
+        l.update(&interrupt).expect("update")
+    }
+
+    #[test]
+    fn changed_settings_are_what_the_next_update_uses() {
+        let mut l = learner();
+        let stats = unit(&mut l);
+        assert_eq!((stats.epochs, stats.clip_range), (3, Some(0.2f32 as f64)));
+        let changed = l
+            .update_hyperparams(&hyper::params([
+                ("learning_rate", json!(1e-4)),
+                ("clip_range", json!(0.05)),
+                ("n_epochs", json!(1)),
+                ("ent_coef", json!(0.01)),
+            ]))
+            .expect("update");
+        assert_eq!(changed.len(), 4, "{changed:?}");
+        let stats = unit(&mut l);
+        assert_eq!(stats.epochs, 1);
+        assert_eq!(stats.clip_range, Some(0.05f32 as f64));
+        assert_eq!(stats.learning_rate, 1e-4);
+        for opt in [&l.policy_opt, &l.log_std_opt, &l.value_opt] {
+            assert_eq!(opt.config.learning_rate, 1e-4);
+        }
+        assert_eq!(l.config.ent_coef, 0.01);
+    }
+
+    #[test]
+    fn a_schedule_follows_a_changed_budget_and_target_kl_can_be_set_and_cleared() {
+        let mut l = learner();
+        l.update_hyperparams(&hyper::params([
+            ("clip_range", json!("lin_0.2")),
+            ("target_kl", json!(1e-8)),
+        ]))
+        .expect("update");
+        // 128 of 10,000 steps done after the rollout, then the budget is halved.
+        l.set_total_steps(5000);
+        let stats = unit(&mut l);
+        assert_eq!(
+            stats.clip_range,
+            Some((0.2 * (1.0 - 128.0 / 5000.0)) as f32 as f64)
+        );
+        assert_eq!(stats.epochs, 1, "stopped early by a tiny target_kl");
+        l.update_hyperparams(&hyper::params([("target_kl", json!(null))]))
+            .expect("clear");
+        assert_eq!(unit(&mut l).epochs, 3);
+    }
+
+    #[test]
+    fn fixed_and_out_of_range_changes_are_refused() {
+        let mut l = learner();
+        let e = l
+            .update_hyperparams(&hyper::params([("n_steps", json!(32))]))
+            .expect_err("fixed")
+            .to_string();
+        assert!(
+            e.ends_with("those that can: learning_rate, clip_range, ent_coef, target_kl, n_epochs"),
+            "{e}"
+        );
+        let e = l
+            .update_hyperparams(&hyper::params([("n_epochs", json!(0))]))
+            .expect_err("range")
+            .to_string();
+        assert!(e.contains("allowed: a whole number from 1 to 1000"), "{e}");
+        assert_eq!(l.config.n_epochs, 3);
+    }
 }

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
-use super::hyper::{self, Config, HyperParams, Schedule, Validator, number_or_word};
+use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator, number_or_word};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::{self, Collector, LoopSettings, finite};
@@ -48,6 +48,16 @@ pub enum TargetEntropy {
     Auto,
     /// A given value.
     Value(f64),
+}
+
+impl TargetEntropy {
+    /// The target for an `action_dim`-dimensional action space.
+    pub fn value(self, action_dim: usize) -> f32 {
+        match self {
+            TargetEntropy::Auto => -(action_dim as f32),
+            TargetEntropy::Value(h) => h as f32,
+        }
+    }
 }
 
 /// SAC hyperparameters, named and defaulted as Stable-Baselines3's `SAC`.
@@ -116,8 +126,32 @@ impl Default for SacConfig {
     }
 }
 
+/// What a running SAC job may change (UpdateJob): the step size or its schedule, the targets'
+/// Polyak coefficient, a fixed entropy coefficient, and the entropy target of the tuning.
+pub const CHANGEABLE: &[&str] = &["learning_rate", "tau", "ent_coef", "target_entropy"];
+
 impl Config for SacConfig {
     const ALGO: &'static str = "sac";
+    const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
+
+    /// A tuned coefficient is a trained parameter with its own optimiser state, so it can be
+    /// neither set nor replaced by a fixed one mid-run (nor a fixed one by a tuned one).
+    fn check_change(&self, new: &Self) -> Result<(), LearnError> {
+        match (self.ent_coef, new.ent_coef) {
+            (old, new) if old == new => Ok(()),
+            (EntCoef::Fixed(_), EntCoef::Fixed(_)) => Ok(()),
+            (old, new) => Err(LearnError::InvalidHyperparameter {
+                algo: Self::ALGO,
+                name: "ent_coef".into(),
+                value: format!("{}", serde_json::to_value(new).unwrap_or_default()),
+                allowed: format!(
+                    "a fixed ent_coef can change to another number in (0, 1000]; this run's is {} \
+                     (a tuned one cannot change, nor can a run switch between tuned and fixed)",
+                    serde_json::to_value(old).unwrap_or_default()
+                ),
+            }),
+        }
+    }
 
     fn preset(env_id: &str) -> HyperParams {
         use serde_json::json;
@@ -351,10 +385,7 @@ impl Sac {
             d_log_prob: vec![0.0; b],
             d_head: vec![0.0; b * 2 * a],
         };
-        let target_entropy = match config.target_entropy {
-            TargetEntropy::Auto => -(a as f32),
-            TargetEntropy::Value(h) => h as f32,
-        };
+        let target_entropy = config.target_entropy.value(a);
         let initial_alpha = match config.ent_coef {
             EntCoef::Auto { initial } | EntCoef::Fixed(initial) => initial,
         };
@@ -919,6 +950,32 @@ impl Learner for Sac {
         self.collector.save(&mut w)?;
         Ok(w.into_bytes()?)
     }
+
+    fn update_hyperparams(&mut self, changes: &HyperParams) -> Result<Vec<Change>, LearnError> {
+        let r = hyper::retune(
+            &self.spec.env_id,
+            &self.spec.hyperparams,
+            &self.config,
+            changes,
+        )?;
+        // The step size and tau are read from the config at every gradient step; alpha and
+        // the entropy target are kept in the learner's own form.
+        if let EntCoef::Fixed(alpha) = r.config.ent_coef
+            && r.config.ent_coef != self.config.ent_coef
+        {
+            self.log_ent_coef = (alpha as f32).ln();
+        }
+        if r.config.target_entropy != self.config.target_entropy {
+            self.target_entropy = r.config.target_entropy.value(self.collector.act_dim());
+        }
+        self.config = r.config;
+        self.spec.hyperparams = r.overrides;
+        Ok(r.changes)
+    }
+
+    fn set_total_steps(&mut self, total_steps: u64) {
+        self.spec.total_steps = total_steps;
+    }
 }
 
 // --- serde for the "auto" / number hyperparameters -------------------------------------------
@@ -964,5 +1021,123 @@ impl<'de> Deserialize<'de> for TargetEntropy {
         number_or_word(d, "\"auto\" or a number", TargetEntropy::Value, |t| {
             (t == "auto").then_some(TargetEntropy::Auto)
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::VecSink;
+    use serde_json::json;
+
+    /// A tiny SAC Pendulum learner that trains from step 50 on.
+    fn learner(ent_coef: serde_json::Value) -> Sac {
+        Sac::new(LearnerSpec {
+            algo: super::super::Algo::Sac,
+            env_id: "Pendulum-v1".into(),
+            env_params: Default::default(),
+            hyperparams: hyper::params([
+                ("net_arch", json!([16, 16])),
+                ("batch_size", json!(16)),
+                ("buffer_size", json!(1000)),
+                ("learning_starts", json!(50)),
+                ("ent_coef", ent_coef),
+            ]),
+            seed: 3,
+            total_steps: 1000,
+        })
+        .expect("build")
+    }
+
+    fn run(learner: &mut Sac, steps: usize) {
+        let mut sink = VecSink::default();
+        for _ in 0..steps {
+            learner.step(&mut sink).expect("step");
+        }
+    }
+
+    #[test]
+    fn a_changed_learning_rate_reaches_every_optimiser() {
+        let mut l = learner(json!("auto"));
+        run(&mut l, 55);
+        let rates = |l: &Sac| {
+            let opts = [
+                &l.actor_opt,
+                &l.critic_opts[0],
+                &l.critic_opts[1],
+                &l.ent_coef_opt,
+            ];
+            opts.map(|o| o.config.learning_rate)
+        };
+        assert_eq!(rates(&l), [1e-3; 4], "the Pendulum preset's 1e-3");
+        l.update_hyperparams(&hyper::params([("learning_rate", json!(2e-4))]))
+            .expect("update");
+        run(&mut l, 1);
+        assert_eq!(rates(&l), [2e-4; 4]);
+    }
+
+    #[test]
+    fn a_changed_tau_is_the_targets_polyak_coefficient() {
+        let mut l = learner(json!("auto"));
+        run(&mut l, 55);
+        assert_ne!(l.critic_targets[0].params(), l.critics[0].params());
+        l.update_hyperparams(&hyper::params([("tau", json!(1.0))]))
+            .expect("update");
+        run(&mut l, 1);
+        for (target, critic) in l.critic_targets.iter().zip(&l.critics) {
+            assert_eq!(target.params(), critic.params());
+        }
+    }
+
+    #[test]
+    fn a_fixed_ent_coef_and_the_entropy_target_change() {
+        let mut l = learner(json!(0.1));
+        run(&mut l, 55);
+        assert_eq!(l.ent_coef(), 0.1f32.ln().exp());
+        let changed = l
+            .update_hyperparams(&hyper::params([
+                ("ent_coef", json!(0.05)),
+                ("target_entropy", json!(-2.0)),
+            ]))
+            .expect("update");
+        let names: Vec<_> = changed.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["ent_coef", "target_entropy"]);
+        run(&mut l, 5);
+        // A fixed coefficient is not trained: it stays where the change put it.
+        assert_eq!(l.ent_coef(), 0.05f32.ln().exp());
+        assert_eq!(l.target_entropy, -2.0);
+    }
+
+    #[test]
+    fn a_tuned_ent_coef_cannot_change_nor_become_fixed() {
+        for (start, to) in [
+            (json!("auto"), json!(0.2)),
+            (json!("auto"), json!("auto_0.5")),
+            (json!(0.1), json!("auto")),
+        ] {
+            let mut l = learner(start.clone());
+            let before = l.config.clone();
+            let e = l
+                .update_hyperparams(&hyper::params([("ent_coef", to.clone())]))
+                .expect_err("refused")
+                .to_string();
+            assert!(
+                e.contains("a tuned one cannot change"),
+                "{start} -> {to}: {e}"
+            );
+            assert_eq!(l.config, before);
+        }
+        // Setting a tuned one to what it is changes nothing, and is no error.
+        let mut l = learner(json!("auto"));
+        let same = hyper::params([("ent_coef", json!("auto"))]);
+        assert_eq!(l.update_hyperparams(&same).expect("same"), []);
+        let e = l
+            .update_hyperparams(&hyper::params([("batch_size", json!(8))]))
+            .expect_err("fixed")
+            .to_string();
+        assert!(
+            e.ends_with("those that can: learning_rate, tau, ent_coef, target_entropy"),
+            "{e}"
+        );
     }
 }

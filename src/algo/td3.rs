@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 use crate::buffer::GoalStrategy;
 use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
 
-use super::hyper::{self, Config, HyperParams, Schedule, Validator};
+use super::ddpg::DdpgConfig;
+use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::{ActionNoise, LearnRng, NoiseType, standard_normal};
 use super::off_policy::{self, Collector, LoopSettings, finite};
@@ -23,7 +24,7 @@ use super::policy::{
     MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, concat_rows, deterministic_actor,
     forward_flops, q_network, sizes, trained_bytes,
 };
-use super::{Interrupt, LearnError, Learner, LearnerSpec};
+use super::{Algo, Interrupt, LearnError, Learner, LearnerSpec};
 use crate::checkpoint::{Checkpoint, CheckpointWriter};
 
 /// TD3 hyperparameters, named and defaulted as Stable-Baselines3's `TD3`.
@@ -122,6 +123,10 @@ pub fn zoo_preset(env_id: &str) -> HyperParams {
     }
 }
 
+/// What a running TD3 or DDPG job may change (UpdateJob): the step size or its schedule, the
+/// targets' Polyak coefficient and the exploration noise's std.
+pub const CHANGEABLE: &[&str] = &["learning_rate", "tau", "noise_std"];
+
 /// What each field allows, shared by TD3 and DDPG (see [`Config::visit`]).
 pub fn visit_td3(c: &Td3Config, v: &mut Validator<'_>) {
     v.schedule("learning_rate", c.learning_rate, 1e-8, 1.0);
@@ -149,6 +154,7 @@ pub fn visit_td3(c: &Td3Config, v: &mut Validator<'_>) {
 
 impl Config for Td3Config {
     const ALGO: &'static str = "td3";
+    const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
 
     fn preset(env_id: &str) -> HyperParams {
         zoo_preset(env_id)
@@ -585,5 +591,173 @@ impl Learner for Td3 {
         w.meta("n_updates", &self.n_updates)?;
         self.collector.save(&mut w)?;
         Ok(w.into_bytes()?)
+    }
+
+    fn update_hyperparams(&mut self, changes: &HyperParams) -> Result<Vec<Change>, LearnError> {
+        let (env, overrides) = (&self.spec.env_id, &self.spec.hyperparams);
+        // DDPG runs on this learner with its own defaults, so its changes resolve as DDPG's.
+        let (config, overrides, changed) = match self.spec.algo {
+            Algo::Ddpg => {
+                let current = DdpgConfig(self.config.clone());
+                let r = hyper::retune(env, overrides, &current, changes)?;
+                (r.config.0, r.overrides, r.changes)
+            }
+            _ => {
+                let r = hyper::retune(env, overrides, &self.config, changes)?;
+                (r.config, r.overrides, r.changes)
+            }
+        };
+        // The step size and tau are read from the config at every gradient step; the noise
+        // process holds its own copy of its std.
+        if config.noise_std != self.config.noise_std {
+            self.noise.set_sigma(config.noise_std as f32);
+        }
+        self.config = config;
+        self.spec.hyperparams = overrides;
+        Ok(changed)
+    }
+
+    fn set_total_steps(&mut self, total_steps: u64) {
+        self.spec.total_steps = total_steps;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::VecSink;
+    use serde_json::json;
+
+    /// A tiny DDPG or TD3 Pendulum learner that trains from step 50 on.
+    fn learner(algo: Algo) -> Td3 {
+        let spec = LearnerSpec {
+            algo,
+            env_id: "Pendulum-v1".into(),
+            env_params: Default::default(),
+            hyperparams: hyper::params([
+                ("net_arch", json!([16, 16])),
+                ("batch_size", json!(16)),
+                ("buffer_size", json!(1000)),
+                ("learning_starts", json!(50)),
+                ("noise_type", json!("normal")),
+            ]),
+            seed: 3,
+            total_steps: 1000,
+        };
+        match algo {
+            Algo::Ddpg => super::super::ddpg::build(spec).expect("build"),
+            _ => Td3::new(spec).expect("build"),
+        }
+    }
+
+    fn run(learner: &mut Td3, steps: usize) {
+        let mut sink = VecSink::default();
+        for _ in 0..steps {
+            learner.step(&mut sink).expect("step");
+        }
+    }
+
+    fn learning_rates(l: &Td3) -> Vec<f32> {
+        let opts = std::iter::once(&l.actor_opt).chain(&l.critic_opts);
+        opts.map(|o| o.config.learning_rate).collect()
+    }
+
+    #[test]
+    fn a_changed_learning_rate_reaches_every_optimiser_at_the_next_gradient_step() {
+        let mut l = learner(Algo::Td3);
+        run(&mut l, 60);
+        assert_eq!(learning_rates(&l), [1e-3; 3]);
+        let changed = l
+            .update_hyperparams(&hyper::params([("learning_rate", json!(3e-4))]))
+            .expect("update");
+        let expected = Change {
+            name: "learning_rate".into(),
+            from: json!(0.001),
+            to: json!(0.0003),
+        };
+        assert_eq!(changed, [expected]);
+        assert_eq!(l.spec().hyperparams["learning_rate"], json!(3e-4));
+        // Two steps: the actor's delayed update (policy_delay 2) runs in one of them.
+        run(&mut l, 2);
+        assert_eq!(learning_rates(&l), [3e-4; 3]);
+    }
+
+    #[test]
+    fn a_linear_schedule_follows_a_changed_budget() {
+        let mut l = learner(Algo::Ddpg);
+        l.update_hyperparams(&hyper::params([("learning_rate", json!("lin_1e-3"))]))
+            .expect("update");
+        run(&mut l, 100);
+        let at = |total: u64, t: u64| (1e-3 * (1.0 - t as f64 / total as f64)) as f32;
+        assert_eq!(learning_rates(&l)[0], at(1000, 100));
+        l.set_total_steps(4000);
+        run(&mut l, 1);
+        assert_eq!(learning_rates(&l)[0], at(4000, 101));
+    }
+
+    #[test]
+    fn a_changed_tau_is_the_targets_polyak_coefficient() {
+        let mut l = learner(Algo::Ddpg);
+        run(&mut l, 60);
+        assert_ne!(l.actor_target.params(), l.actor.params());
+        l.update_hyperparams(&hyper::params([("tau", json!(1.0))]))
+            .expect("update");
+        run(&mut l, 1);
+        // tau = 1 copies the networks into their targets (DDPG updates them every step).
+        assert_eq!(l.actor_target.params(), l.actor.params());
+        assert_eq!(l.critic_targets[0].params(), l.critics[0].params());
+    }
+
+    #[test]
+    fn a_changed_noise_std_scales_the_exploration_noise() {
+        let mut l = learner(Algo::Td3);
+        assert_eq!(l.noise.sigma(), 0.1);
+        l.update_hyperparams(&hyper::params([("noise_std", json!(0.5))]))
+            .expect("update");
+        assert_eq!((l.noise.sigma(), l.config.noise_std), (0.5, 0.5));
+        // Noise of std 0 leaves the actor's action as it is: the noise process reads it.
+        l.update_hyperparams(&hyper::params([("noise_std", json!(0.0))]))
+            .expect("update");
+        run(&mut l, 60);
+        let obs = l.collector.policy_obs().to_vec();
+        let mut action = l
+            .actor
+            .forward(&mut l.scratch.actor_cache, &obs, 1)
+            .to_vec();
+        let before = action.clone();
+        l.noise.add_to(&mut action, &mut l.collector.rng);
+        assert_eq!(action, before);
+    }
+
+    #[test]
+    fn fixed_unknown_and_out_of_range_changes_are_refused_and_change_nothing() {
+        let mut l = learner(Algo::Ddpg);
+        let before = l.config.clone();
+        for (name, value, says) in [
+            (
+                "net_arch",
+                json!([8]),
+                "ddpg: hyperparameter net_arch cannot change during a run; those that can: \
+                 learning_rate, tau, noise_std",
+            ),
+            (
+                "zzz",
+                json!(1),
+                "ddpg has no hyperparameter \"zzz\"; those that can change during a run: \
+                 learning_rate, tau, noise_std",
+            ),
+            ("tau", json!(0), "allowed: a number in [1e-6, 1]"),
+            (
+                "learning_rate",
+                json!("fast"),
+                "allowed: a number in [1e-8, 1]",
+            ),
+        ] {
+            let changes = hyper::params([("tau", json!(0.5)), (name, value)]);
+            let e = l.update_hyperparams(&changes).expect_err(name).to_string();
+            assert!(e.contains(says), "{e}");
+        }
+        assert_eq!(l.config, before);
+        assert!(!l.spec.hyperparams.contains_key("tau"));
     }
 }
