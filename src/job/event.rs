@@ -4,7 +4,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::algo::{EpisodeMetrics, EvalMetrics};
+use crate::algo::{Change, EpisodeMetrics, EvalMetrics};
 
 /// Where a job is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -91,6 +91,23 @@ pub enum EventKind {
         /// Why.
         reason: String,
     },
+    /// Settings changed by UpdateJob took effect: the units from `total_steps` on run with them.
+    Update {
+        /// Environment step from which the new settings are in force.
+        total_steps: u64,
+        /// What changed, job settings and hyperparameters, each from its old value to its new.
+        changes: Vec<Change>,
+    },
+}
+
+/// The one-line account of an update: "hyperparameters changed at step 4000: learning_rate
+/// 0.001 -> 0.0003, total_steps 6000 -> 10000".
+pub fn update_summary(total_steps: u64, changes: &[Change]) -> String {
+    let list: Vec<String> = changes.iter().map(Change::to_string).collect();
+    format!(
+        "hyperparameters changed at step {total_steps}: {}",
+        list.join(", ")
+    )
 }
 
 impl EventKind {
@@ -101,6 +118,7 @@ impl EventKind {
             EventKind::Evaluation(_) => "evaluation",
             EventKind::Checkpoint { .. } => "checkpoint",
             EventKind::State { .. } => "state",
+            EventKind::Update { .. } => "update",
         }
     }
 }

@@ -6,9 +6,11 @@ use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 
 use tokio::sync::{broadcast, watch};
 
-use crate::algo::Interrupt;
+use crate::algo::{Change, Interrupt};
 
-use super::{Event, EventKind, JobError, JobRecord, JobState, Snapshot, Store, Which, now_ms};
+use super::{
+    Event, EventKind, JobError, JobRecord, JobSpec, JobState, Snapshot, Store, Which, now_ms,
+};
 
 /// Events a live receiver may fall behind by before it reads from the store instead.
 const HUB_CAPACITY: usize = 1024;
@@ -54,6 +56,17 @@ pub(crate) struct Phase {
     pub unrecorded: Option<Arc<str>>,
 }
 
+/// What UpdateJob and the job's runner agree on between units. Held by the runner while it
+/// puts pending changes in force and decides whether the job goes on, and by UpdateJob while
+/// it records a change, so no change is accepted after the runner has decided to end the job
+/// and none is dropped while being put in force.
+#[derive(Debug, Default)]
+pub(crate) struct Turn {
+    /// The runner has decided to end the job (budget spent, solved, stopped, failed): a
+    /// change would never take effect.
+    pub ending: bool,
+}
+
 /// A job's shared runtime state.
 pub(crate) struct JobHandle {
     pub id: u64,
@@ -65,6 +78,8 @@ pub(crate) struct JobHandle {
     /// Reaches into a learner unit or evaluation that outlasts the stop's grace.
     pub interrupt: Interrupt,
     pub live_steps: AtomicU64,
+    /// See [`Turn`].
+    pub turn: Mutex<Turn>,
     phase: watch::Sender<Phase>,
     current: RwLock<Option<Arc<Snapshot>>>,
     best: RwLock<Option<Arc<Snapshot>>>,
@@ -96,6 +111,7 @@ impl JobHandle {
             hub: broadcast::channel(hub_capacity).0,
             stop: AtomicU8::new(StopRequest::None as u8),
             interrupt: Interrupt::new(),
+            turn: Mutex::new(Turn::default()),
             phase: watch::channel(phase).0,
             current: RwLock::new(None),
             best: RwLock::new(None),
@@ -107,6 +123,17 @@ impl JobHandle {
         let mut r = lock(&self.record).clone();
         r.steps_done = r.steps_done.max(self.live_steps.load(Ordering::Relaxed));
         r
+    }
+
+    /// Changes an UpdateJob made that are not yet in force (no allocation when there are none,
+    /// which is what the runner finds between almost all of its units).
+    pub fn pending_changes(&self) -> Vec<Change> {
+        lock(&self.record).pending_changes.clone()
+    }
+
+    /// The job's spec as it stands, with every UpdateJob applied.
+    pub fn spec(&self) -> JobSpec {
+        lock(&self.record).spec.clone()
     }
 
     /// Whether the job is in `state` (any when `None`) and carries every one of `labels`.
@@ -154,6 +181,21 @@ impl JobHandle {
             };
             changed
         });
+        Ok(())
+    }
+
+    /// Saves `update` of the record with no event (a change its runner has yet to put in
+    /// force). Under the sequence lock, as [`JobHandle::emit`], so neither loses the other's.
+    pub fn amend(
+        &self,
+        store: &Store,
+        update: impl FnOnce(&mut JobRecord),
+    ) -> Result<(), JobError> {
+        let _seq = lock(&self.seq);
+        let mut record = lock(&self.record).clone();
+        update(&mut record);
+        store.save_record(&record)?;
+        *lock(&self.record) = record;
         Ok(())
     }
 

@@ -28,13 +28,14 @@ use tokio::sync::watch;
 use crate::algo::noise::LearnRng;
 
 pub use error::JobError;
+pub use event::update_summary;
 pub use event::{Event, EventKind, JobState, now_ms};
 use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
 pub use runner::{due, eval_seed};
 pub use spec::{
-    DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
-    Validated, check_names, parse_id, public_id, validate,
+    DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobChanges, JobRecord, JobSpec,
+    MAX_TOTAL_STEPS, Updated, Validated, apply_changes, check_names, parse_id, public_id, validate,
 };
 pub use store::Store;
 pub use stream::EventStream;
@@ -208,6 +209,7 @@ impl Manager {
             checkpoint_step: 0,
             best_score: None,
             request_id: request_id.clone(),
+            pending_changes: Vec::new(),
         };
         let submitted = Event {
             seq: 1,
@@ -410,6 +412,94 @@ impl Manager {
         sched.queue.push_back(id);
         drop(sched);
         self.shared.schedule();
+        Ok(job.record())
+    }
+
+    /// Changes a PENDING, RUNNING or PAUSED job's budget, stop score, evaluation cadence or
+    /// changeable hyperparameters ([`apply_changes`] checks them). The new spec and
+    /// `resolved_hyperparams` are stored before this returns. A job with a runner puts them in
+    /// force at its next unit and records the update event there, at the step it takes effect
+    /// (the record keeps them as `pending_changes` until then, so a restart applies them too);
+    /// a PAUSED job, or a PENDING one in the queue, records it at once at the step it will
+    /// continue from (its checkpoint's; 0 before it ran), and its next runner takes the values
+    /// from the spec. A change to what is already set records nothing. Blocking: it writes to
+    /// the store.
+    pub fn update(&self, id: u64, changes: &JobChanges) -> Result<JobRecord, JobError> {
+        let job = self.shared.job(id)?;
+        let sched = lock(&self.shared.sched);
+        // Taken before the record is read: the runner reads and clears pending changes under it.
+        let turn = lock(&job.turn);
+        let record = job.record();
+        let refuse = |why: String| Err(JobError::FailedPrecondition(why));
+        if record.state.is_terminal() {
+            return refuse(format!(
+                "{} already ended {} ({}); only PENDING, RUNNING and PAUSED jobs can be updated",
+                public_id(id),
+                record.state,
+                record.reason
+            ));
+        }
+        let has_runner = sched.running.contains_key(&id) && record.state != JobState::Paused;
+        match job.stop_request() {
+            StopRequest::User => {
+                return refuse(format!("{} is being stopped", public_id(id)));
+            }
+            StopRequest::Pause if has_runner => {
+                return refuse(format!(
+                    "{} is still pausing (checkpointing its unit in progress); update it once \
+                     it is PAUSED",
+                    public_id(id)
+                ));
+            }
+            StopRequest::Shutdown => {
+                return refuse(format!(
+                    "{} cannot change now: the server is shutting down",
+                    public_id(id)
+                ));
+            }
+            StopRequest::Pause | StopRequest::None => {}
+        }
+        if has_runner && turn.ending {
+            return refuse(format!(
+                "{} is ending (its runner has decided its end at step {}); its settings can no \
+                 longer change",
+                public_id(id),
+                record.steps_done
+            ));
+        }
+        let updated = apply_changes(&record.spec, changes)?;
+        if updated.changes.is_empty() {
+            return Ok(record);
+        }
+        let pending = spec::merge_changes(&record.pending_changes, updated.changes);
+        let Updated { spec, config, .. } = updated;
+        let store = &self.shared.store;
+        if has_runner {
+            job.amend(store, |r| {
+                r.spec = spec;
+                r.config = config;
+                r.pending_changes = pending;
+            })?;
+        } else if !pending.is_empty() {
+            let kind = EventKind::Update {
+                total_steps: record.checkpoint_step,
+                changes: pending,
+            };
+            job.emit(store, kind, |r| {
+                r.spec = spec;
+                r.config = config;
+                r.pending_changes.clear();
+            })?;
+        } else {
+            // Changed back to the values in force before a change not yet recorded.
+            job.amend(store, |r| {
+                r.spec = spec;
+                r.config = config;
+                r.pending_changes.clear();
+            })?;
+        }
+        drop(turn);
+        drop(sched);
         Ok(job.record())
     }
 
@@ -681,6 +771,7 @@ mod tests {
             checkpoint_step: 200,
             best_score: None,
             request_id: None,
+            pending_changes: Vec::new(),
         };
         let paused = Event {
             seq: 1,
@@ -745,6 +836,7 @@ mod tests {
             checkpoint_step: 0,
             best_score: None,
             request_id: None,
+            pending_changes: Vec::new(),
         };
         let started = Event {
             seq: 1,

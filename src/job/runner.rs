@@ -12,8 +12,8 @@ use std::time::Duration;
 use crate::algo::{self, EpisodeMetrics, LearnError, Learner};
 
 use super::{
-    EventKind, JobError, JobHandle, JobState, STOP_GRACE, Shared, Snapshot, StopRequest, Which,
-    checkpoint_path, now_ms, policy_file, policy_path, public_id, validate,
+    EventKind, JobError, JobHandle, JobSpec, JobState, STOP_GRACE, Shared, Snapshot, StopRequest,
+    Which, checkpoint_path, handle::lock, now_ms, policy_file, policy_path, public_id, validate,
 };
 
 /// How a run ended, short of an error.
@@ -99,7 +99,29 @@ fn record_end(
             },
         )
     };
-    let Err(error) = end(state, reason.clone()) else {
+    // Held through the end, so no UpdateJob is accepted after it (see `handle::Turn`).
+    let mut turn = lock(&job.turn);
+    if state.is_terminal() {
+        turn.ending = true;
+        // Changes accepted while the job's last unit ran were never in force; they are still
+        // part of its history, at the step where it ended.
+        let pending = job.pending_changes();
+        if !pending.is_empty() {
+            let kind = EventKind::Update {
+                total_steps: live,
+                changes: pending,
+            };
+            if let Err(e) = job.emit(&shared.store, kind, |r| r.pending_changes.clear()) {
+                eprintln!(
+                    "dojo: {}: cannot record its last update: {e}",
+                    public_id(job.id)
+                );
+            }
+        }
+    }
+    let ended = end(state, reason.clone());
+    drop(turn);
+    let Err(error) = ended else {
         return release();
     };
     eprintln!(
@@ -199,7 +221,7 @@ fn run_job(
 ) -> Result<End, JobError> {
     let store = &shared.store;
     let record = job.record();
-    let spec = record.spec.clone();
+    let mut spec = record.spec.clone();
     let ckpt = checkpoint_path(store, job.id);
     super::store::remove_leftovers(&store.job_dir(job.id));
     // RUNNING is recorded as soon as the job has its thread (before a fresh learner is built),
@@ -273,6 +295,9 @@ fn run_job(
     let ckpt_every = spec.checkpoint_every();
     let mut best_dirty = false;
     let mut episodes: Vec<EpisodeMetrics> = Vec::new();
+    // A restored learner carries the settings of its checkpoint; the record's are the ones in
+    // force (an UpdateJob of the paused job, or one a crash kept from being checkpointed).
+    let mut synced = false;
     loop {
         let t = learner.total_steps();
         // What the last unit made due. An evaluation an interrupt or a restart left undone
@@ -308,28 +333,54 @@ fn run_job(
         if due(ckpt_every, seen.checkpoint_step, t) {
             checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
         }
+        // Changes and the decision to go on under one lock: a change UpdateJob accepted
+        // before is in force for the budget check, and none is accepted after an end.
+        let mut turn = lock(&job.turn);
+        let pending = job.pending_changes();
+        if !synced || !pending.is_empty() {
+            spec = job.spec();
+            sync(&mut *learner, &spec)?;
+            synced = true;
+        }
+        if !pending.is_empty() {
+            // Checkpointed with the change before it is recorded: a restart from here
+            // continues with it, as the history says.
+            force_checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+            let kind = EventKind::Update {
+                total_steps: t,
+                changes: pending,
+            };
+            job.emit(store, kind, |r| r.pending_changes.clear())?;
+        }
         match job.stop_request() {
             StopRequest::None => {}
             StopRequest::User => {
+                turn.ending = true;
+                drop(turn);
                 checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
                 return Ok(End::Stopped("stopped by request".to_owned()));
             }
             StopRequest::Shutdown => {
+                drop(turn);
                 checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
                 return Ok(End::Shutdown);
             }
             StopRequest::Pause => {
+                drop(turn);
                 checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
                 return Ok(End::Paused(format!("paused by request at step {t}")));
             }
         }
         if t >= spec.total_steps {
+            turn.ending = true;
+            drop(turn);
             checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
             return Ok(End::Succeeded(format!(
                 "budget of {} steps spent",
                 spec.total_steps
             )));
         }
+        drop(turn);
         episodes.clear();
         let sink = &mut |m: &EpisodeMetrics| episodes.push(m.clone());
         match learner.step_interruptible(sink, &job.interrupt) {
@@ -366,6 +417,7 @@ fn run_job(
             // Also for an episode recorded before a restart: it may have been the solving
             // one, with the server killed before the job's end was recorded.
             if solved {
+                lock(&job.turn).ending = true;
                 checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
                 let plural = if m.episode == 1 { "" } else { "s" };
                 return Ok(End::Succeeded(format!(
@@ -423,13 +475,52 @@ fn save_policies(shared: &Shared, job: &JobHandle, best_dirty: &mut bool) -> Res
     Ok(())
 }
 
-/// Writes the checkpoint and the served policies atomically, then records the event.
+/// Puts the settings of `spec` that can change mid-run in force in `learner`: the budget and
+/// the algorithm's changeable hyperparameters the spec sets (a no-op where they already are).
+fn sync(learner: &mut dyn Learner, spec: &JobSpec) -> Result<(), JobError> {
+    let changeable = algo::changeable_hyperparameters(learner.spec().algo);
+    let values: algo::HyperParams = spec
+        .hyperparams
+        .iter()
+        .filter(|(name, _)| changeable.contains(&name.as_str()))
+        .map(|(name, value)| (name.clone(), value.clone()))
+        .collect();
+    learner.set_total_steps(spec.total_steps);
+    learner.update_hyperparams(&values)?;
+    Ok(())
+}
+
+/// Writes the checkpoint and the served policies atomically, then records the event; a
+/// learner at the step of the last checkpoint is not written again.
 fn checkpoint(
     shared: &Shared,
     job: &JobHandle,
     learner: &dyn Learner,
     seen: &mut Recorded,
     best_dirty: &mut bool,
+) -> Result<(), JobError> {
+    write_checkpoint(shared, job, learner, seen, best_dirty, false)
+}
+
+/// [`checkpoint`], also at the step of the last one: after an update, whose settings the
+/// checkpoint at that step does not hold.
+fn force_checkpoint(
+    shared: &Shared,
+    job: &JobHandle,
+    learner: &dyn Learner,
+    seen: &mut Recorded,
+    best_dirty: &mut bool,
+) -> Result<(), JobError> {
+    write_checkpoint(shared, job, learner, seen, best_dirty, true)
+}
+
+fn write_checkpoint(
+    shared: &Shared,
+    job: &JobHandle,
+    learner: &dyn Learner,
+    seen: &mut Recorded,
+    best_dirty: &mut bool,
+    force: bool,
 ) -> Result<(), JobError> {
     let store = &shared.store;
     let t = learner.total_steps();
@@ -441,7 +532,7 @@ fn checkpoint(
         }),
     );
     save_policies(shared, job, best_dirty)?;
-    if t <= seen.checkpoint_step && checkpoint_path(store, job.id).exists() {
+    if !force && t <= seen.checkpoint_step && checkpoint_path(store, job.id).exists() {
         return Ok(());
     }
     let bytes = learner.save()?;

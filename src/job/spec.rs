@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::algo::{self, Algo, EvalMetrics, HyperParams, LearnError, LearnerSpec};
+use crate::algo::{self, Algo, Change, EvalMetrics, HyperParams, LearnError, LearnerSpec};
 use dojo_envs::{EnvError, Params, shorten};
 
 use super::{JobError, JobState};
@@ -208,6 +208,123 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
     })
 }
 
+/// What an UpdateJob changes; `None` (and no hyperparameters) leaves a setting as it is.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct JobChanges {
+    /// New budget in environment steps.
+    pub total_steps: Option<u64>,
+    /// New stop score; `Some(None)` clears it.
+    pub stop_score: Option<Option<f64>>,
+    /// New evaluation cadence (0: none).
+    pub eval_every_steps: Option<u64>,
+    /// New episodes per evaluation (0: [`DEFAULT_EVAL_EPISODES`]).
+    pub eval_episodes: Option<u32>,
+    /// New values of hyperparameters the algorithm can change mid-run.
+    pub hyperparams: HyperParams,
+}
+
+/// A job's spec with an UpdateJob applied.
+#[derive(Debug, Clone)]
+pub struct Updated {
+    /// The spec after the change: the new job settings, and the changed hyperparameters as
+    /// overrides (as given, `"lin_3e-4"` stays a string).
+    pub spec: JobSpec,
+    /// Every hyperparameter with its value after the change.
+    pub config: serde_json::Value,
+    /// What differs: hyperparameters by name, then the job settings; a value set to what it
+    /// is already is left out.
+    pub changes: Vec<Change>,
+}
+
+/// Applies `changes` to a job's stored `spec`, checked as StartJob checks a spec: the
+/// hyperparameters by the algorithm's `CHANGEABLE` list and [`algo::check_update`], then the
+/// whole new spec by [`validate`]. Errors name the UpdateJob field (`hyperparams.tau`,
+/// `total_steps`).
+pub fn apply_changes(spec: &JobSpec, changes: &JobChanges) -> Result<Updated, JobError> {
+    let algo: Algo = spec
+        .algo
+        .parse()
+        .map_err(|e: LearnError| JobError::Corrupt(e.to_string()))?;
+    let learner = LearnerSpec {
+        algo,
+        env_id: spec.env_id.clone(),
+        env_params: spec.env_params.clone(),
+        hyperparams: spec.hyperparams.clone(),
+        seed: spec.seed,
+        total_steps: spec.total_steps,
+    };
+    let (_, mut changed) =
+        algo::check_update(&learner, &changes.hyperparams).map_err(|e| match &e {
+            LearnError::Unchangeable { name, .. }
+            | LearnError::InvalidHyperparameter { name, .. }
+                if changes.hyperparams.contains_key(name) =>
+            {
+                JobError::invalid(format!("hyperparams.{}", shorten(name)), e.to_string())
+            }
+            _ => JobError::invalid("hyperparams", e.to_string()),
+        })?;
+    let mut new = spec.clone();
+    for c in &changed {
+        if let Some(value) = changes.hyperparams.get(&c.name) {
+            new.hyperparams.insert(c.name.clone(), value.clone());
+        }
+    }
+    let mut setting = |name: &str, from: serde_json::Value, to: serde_json::Value| {
+        if from != to {
+            changed.push(Change {
+                name: name.to_owned(),
+                from,
+                to,
+            });
+        }
+    };
+    if let Some(n) = changes.total_steps {
+        setting("total_steps", spec.total_steps.into(), n.into());
+        new.total_steps = n;
+    }
+    if let Some(score) = changes.stop_score {
+        setting("stop_score", spec.stop_score.into(), score.into());
+        new.stop_score = score;
+    }
+    if let Some(n) = changes.eval_every_steps {
+        setting("eval_every_steps", spec.eval_every_steps.into(), n.into());
+        new.eval_every_steps = n;
+    }
+    if let Some(n) = changes.eval_episodes {
+        setting("eval_episodes", spec.eval_episodes.into(), n.into());
+        new.eval_episodes = n;
+    }
+    // The same checks as StartJob's, reported under the UpdateJob request's field names.
+    let valid = validate(&new).map_err(|e| match e {
+        JobError::InvalidArgument { field, message } => JobError::InvalidArgument {
+            field: field.strip_prefix("spec.").unwrap_or(&field).to_owned(),
+            message,
+        },
+        other => other,
+    })?;
+    Ok(Updated {
+        spec: valid.spec,
+        config: valid.config,
+        changes: changed,
+    })
+}
+
+/// `earlier` changes not yet in force followed by `later` ones: one entry per name, from its
+/// first old value to its last new one (an entry back at its old value is dropped).
+pub fn merge_changes(earlier: &[Change], later: Vec<Change>) -> Vec<Change> {
+    let mut merged = earlier.to_vec();
+    for c in later {
+        match merged.iter().position(|m| m.name == c.name) {
+            Some(i) if merged[i].from == c.to => {
+                merged.remove(i);
+            }
+            Some(i) => merged[i].to = c.to,
+            None => merged.push(c),
+        }
+    }
+    merged
+}
+
 /// Checks that every environment parameter and hyperparameter name exists, for a known
 /// environment and algorithm (an unknown one is left for [`validate`] to report). An unknown
 /// name is what to fix first, so this runs before any value is read: `validate` calls it, and
@@ -293,6 +410,10 @@ pub struct JobRecord {
     /// The client's idempotency key of the StartJob that created the job.
     #[serde(default)]
     pub request_id: Option<String>,
+    /// Changes an UpdateJob made to `spec` and `config` that the job's runner has not yet
+    /// put in force (it does at its next unit, and records them then as an update event).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pending_changes: Vec<Change>,
 }
 
 /// The public id of job `id`.

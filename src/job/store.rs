@@ -198,6 +198,16 @@ impl Store {
         Ok(())
     }
 
+    /// Saves job `record.id`'s record, with no event.
+    pub fn save_record(&self, record: &JobRecord) -> Result<(), JobError> {
+        let json = serde_json::to_string(record).map_err(corrupt)?;
+        self.writer().execute(
+            "UPDATE jobs SET state = ?2, record = ?3 WHERE id = ?1",
+            params![record.id as i64, record.state.name(), json],
+        )?;
+        Ok(())
+    }
+
     /// Every job, in id order, with the last sequence number of its history.
     pub fn load_jobs(&self) -> Result<Vec<(JobRecord, u64)>, JobError> {
         self.with_reader(|conn| {

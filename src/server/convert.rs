@@ -153,6 +153,37 @@ pub fn spec_from_proto(spec: Option<pb::JobSpec>) -> Result<job::JobSpec, JobErr
     })
 }
 
+/// The domain changes of an UpdateJob request.
+pub fn changes_from_proto(r: &pb::UpdateJobRequest) -> Result<job::JobChanges, JobError> {
+    let stop_score = match (r.stop_score, r.clear_stop_score) {
+        (Some(_), true) => {
+            return Err(JobError::invalid(
+                "clear_stop_score",
+                "set stop_score or clear_stop_score, not both",
+            ));
+        }
+        (Some(score), false) => Some(Some(score)),
+        (None, true) => Some(None),
+        (None, false) => None,
+    };
+    // In name order, so that of several bad values the same one is reported every time.
+    let hyperparams: BTreeMap<_, _> = r.hyperparams.iter().collect();
+    let hyperparams = hyperparams
+        .into_iter()
+        .map(|(k, v)| {
+            let field = format!("hyperparams.{}", shorten(k));
+            Ok((k.clone(), json_from_value(v, &field)?))
+        })
+        .collect::<Result<_, JobError>>()?;
+    Ok(job::JobChanges {
+        total_steps: r.total_steps,
+        stop_score,
+        eval_every_steps: r.eval_every_steps,
+        eval_episodes: r.eval_episodes,
+        hyperparams,
+    })
+}
+
 fn param_value_to_proto(v: &ParamValue) -> prost_types::Value {
     let kind = match v {
         ParamValue::Number(x) => Kind::NumberValue(*x),
@@ -300,6 +331,21 @@ pub fn event(e: &Event) -> pb::MetricEvent {
         EventKind::State { state, reason } => E::StateChange(pb::StateChangeEvent {
             state: state_to_proto(*state) as i32,
             reason: reason.clone(),
+        }),
+        EventKind::Update {
+            total_steps,
+            changes,
+        } => E::Update(pb::UpdateEvent {
+            total_steps: *total_steps,
+            changes: changes
+                .iter()
+                .map(|c| pb::SettingChange {
+                    name: c.name.clone(),
+                    old_value: Some(value_from_json(&c.from)),
+                    new_value: Some(value_from_json(&c.to)),
+                })
+                .collect(),
+            summary: job::update_summary(*total_steps, changes),
         }),
     };
     pb::MetricEvent {

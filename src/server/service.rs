@@ -157,6 +157,18 @@ impl DojoService for Api {
         Ok(Response::new(convert::job(&record)))
     }
 
+    async fn update_job(
+        &self,
+        request: Request<pb::UpdateJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        let r = request.into_inner();
+        let id = job::parse_id(&r.job_id, "job_id").map_err(status)?;
+        let changes = convert::changes_from_proto(&r).map_err(status)?;
+        let manager = self.manager.clone();
+        let record = blocking(move || manager.update(id, &changes)).await?;
+        Ok(Response::new(convert::job(&record)))
+    }
+
     type StreamMetricsStream = EventStream;
 
     async fn stream_metrics(
