@@ -102,6 +102,25 @@ def test_pause_and_resume(
     assert "FAILED_PRECONDITION" in capsys.readouterr().err
 
 
+def test_update(server: DojoServer, client: Client, capsys: pytest.CaptureFixture[str]) -> None:
+    job = long_job(client)
+    a = ["--address", server.address]
+    client.pause_job(job.job_id)
+    update = ["update", job.job_id, "--steps", "12000000", "--set", "learning_rate=lin_5e-4"]
+    assert main(a + update + ["--set", "tau=0.02", "--eval-every", "4000"]) == 0
+    line = capsys.readouterr().out.strip()
+    expected = '"lin_0.0005"'
+    assert line == f"{job.job_id} PAUSED: total_steps 12000000, learning_rate {expected}, tau 0.02"
+    assert client.get_job(job.job_id).spec.eval_every_steps == 4000
+    # A fixed hyperparameter: exit 2 with the server's message, naming those that can change.
+    assert main(a + ["update", job.job_id, "--set", "gamma=0.9"]) == 2
+    err = capsys.readouterr().err
+    assert "INVALID_ARGUMENT" in err and "those that can: learning_rate, tau" in err
+    assert main(a + ["update", job.job_id, "--stop-score", "1", "--clear-stop-score"]) == 2
+    assert "not allowed with argument" in capsys.readouterr().err
+    client.stop_job(job.job_id)
+
+
 def test_envs_and_algos(server: DojoServer, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--address", server.address, "envs"]) == 0
     assert "Pendulum-v1" in capsys.readouterr().out

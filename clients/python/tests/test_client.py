@@ -17,9 +17,12 @@ from dojo_client import (
     Client,
     EpisodeEvent,
     EvaluationEvent,
+    FailedPrecondition,
+    InvalidArgument,
     Job,
     JobState,
     StateChangeEvent,
+    UpdateEvent,
 )
 from dojo_client.safetensors import read as read_safetensors
 
@@ -269,3 +272,42 @@ def test_export_policy_computes_what_act_answers(
     assert Path(best.safetensors_path).stat().st_size > 0
     with pytest.raises(ValueError, match="weights file"):
         client.export_policy(finished_job.job_id, tmp_path / "policy.json")
+
+
+def test_update_job_changes_a_paused_job_and_the_stream_records_it(client: Client) -> None:
+    job = long_job(client)
+    paused = client.pause_job(job.job_id)
+    assert paused.state == JobState.PAUSED
+    updated = client.update_job(
+        job.job_id,
+        total_steps=20_000_000,
+        stop_score=-100.0,
+        hyperparams={"learning_rate": 3e-4, "tau": 0.01},
+        eval_every_steps=5000,
+    )
+    assert updated.state == JobState.PAUSED
+    assert updated.spec.total_steps == 20_000_000 and updated.spec.stop_score == -100.0
+    assert updated.spec.eval_every_steps == 5000
+    assert updated.hyperparams["learning_rate"] == 3e-4 and updated.hyperparams["tau"] == 0.01
+    cleared = client.update_job(job.job_id, clear_stop_score=True)
+    assert cleared.spec.stop_score is None
+    with pytest.raises(InvalidArgument) as e:
+        client.update_job(job.job_id, hyperparams={"batch_size": 8})
+    assert e.value.message.startswith("hyperparams.batch_size: sac: hyperparameter batch_size")
+    assert e.value.message.endswith("learning_rate, tau, ent_coef, target_entropy")
+    client.stop_job(job.job_id)
+    events = [e for e in client.watch(job.job_id) if isinstance(e, UpdateEvent)]
+    assert [u.total_steps for u in events] == [paused.checkpoint_step] * 2
+    first, second = events
+    assert [(c.name, c.old_value, c.new_value) for c in first.changes] == [
+        ("learning_rate", 0.001, 0.0003),
+        ("tau", 0.005, 0.01),
+        ("total_steps", 10_000_000, 20_000_000),
+        ("stop_score", None, -100),
+        ("eval_every_steps", 0, 5000),
+    ]
+    assert second.summary == (
+        f"hyperparameters changed at step {paused.checkpoint_step}: stop_score -100.0 -> null"
+    )
+    with pytest.raises(FailedPrecondition):
+        client.update_job(job.job_id, total_steps=5)

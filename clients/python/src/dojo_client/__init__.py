@@ -39,8 +39,10 @@ from .types import (
     JobSpec,
     JobState,
     Parameter,
+    SettingChange,
     Space,
     StateChangeEvent,
+    UpdateEvent,
 )
 
 __version__ = "0.1.0"
@@ -66,10 +68,12 @@ __all__ = [
     "NotFound",
     "Parameter",
     "ResourceExhausted",
+    "SettingChange",
     "Space",
     "StateChangeEvent",
     "Unauthenticated",
     "Unavailable",
+    "UpdateEvent",
     "default_address",
     "episode_rows",
     "episodes_frame",

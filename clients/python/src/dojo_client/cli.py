@@ -23,6 +23,7 @@ from .types import (
     Job,
     JobState,
     StateChangeEvent,
+    UpdateEvent,
 )
 
 EXIT_OK = 0
@@ -120,6 +121,29 @@ def build_parser() -> argparse.ArgumentParser:
     re_ = sub.add_parser("resume", help="resume a paused job where it paused")
     re_.add_argument("job_id")
 
+    u = sub.add_parser(
+        "update", help="change a job's budget, stop score, evaluations or hyperparameters"
+    )
+    u.add_argument("job_id")
+    u.add_argument("--steps", type=int, default=None, help="new budget in env steps")
+    score = u.add_mutually_exclusive_group()
+    score.add_argument("--stop-score", type=float, default=None, help="new stop score")
+    score.add_argument(
+        "--clear-stop-score", action="store_true", help="remove the stop score"
+    )
+    u.add_argument("--eval-every", type=int, default=None, help="evaluate every N steps (0: never)")
+    u.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation")
+    u.add_argument(
+        "--set",
+        dest="hyperparams",
+        action="append",
+        type=parse_assignment,
+        default=[],
+        metavar="KEY=VALUE",
+        help="new hyperparameter value, as JSON or text, of those the algorithm can change "
+        "mid-run: --set learning_rate=3e-4 --set clip_range=lin_0.1",
+    )
+
     e = sub.add_parser("export", help="write a job's policy as safetensors + JSON")
     e.add_argument("job_id")
     e.add_argument("path", help="weights file, e.g. policy.safetensors (JSON goes beside it)")
@@ -198,6 +222,8 @@ def watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
             )
         elif isinstance(event, CheckpointEvent):
             pass  # routine; `get` shows the latest checkpoint step
+        elif isinstance(event, UpdateEvent):
+            print(f"# {event.summary}", file=out, flush=True)
         elif isinstance(event, StateChangeEvent):
             print(f"# {event.state.value}: {event.reason}", file=out, flush=True)
             if event.state.ended:
@@ -243,6 +269,21 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             act = {"stop": client.stop_job, "pause": client.pause_job, "resume": client.resume_job}
             job = act[args.command](args.job_id)
             print(f"{job.job_id} {job.state.value}: {job.reason}", file=out)
+        elif args.command == "update":
+            hyperparams = dict(args.hyperparams)
+            job = client.update_job(
+                args.job_id,
+                total_steps=args.steps,
+                stop_score=args.stop_score,
+                hyperparams=hyperparams,
+                clear_stop_score=args.clear_stop_score,
+                eval_every_steps=args.eval_every,
+                eval_episodes=args.eval_episodes,
+            )
+            # What is now set: the budget and each hyperparameter asked for, as resolved.
+            shown = [f"total_steps {job.spec.total_steps}"]
+            shown += [f"{k} {json.dumps(job.hyperparams.get(k))}" for k in sorted(hyperparams)]
+            print(f"{job.job_id} {job.state.value}: {', '.join(shown)}", file=out)
         elif args.command == "export":
             exported = client.export_policy(
                 args.job_id, args.path, policy="best" if args.best else "current"

@@ -249,6 +249,44 @@ class Client:
         """
         return convert.job(self._call("ResumeJob", pb.ResumeJobRequest(job_id=job_id)))
 
+    def update_job(
+        self,
+        job_id: str,
+        total_steps: int | None = None,
+        stop_score: float | None = None,
+        hyperparams: Mapping[str, Any] | None = None,
+        *,
+        clear_stop_score: bool = False,
+        eval_every_steps: int | None = None,
+        eval_episodes: int | None = None,
+    ) -> Job:
+        """Changes a PENDING, RUNNING or PAUSED job's settings; returns it with the new spec.
+
+        `total_steps` extends or shortens the budget (at or below the steps done, the job
+        ends SUCCEEDED after its current unit); `stop_score` sets the stop score and
+        `clear_stop_score=True` removes it; `eval_every_steps` and `eval_episodes` change
+        the evaluations. `hyperparams` takes those the algorithm can change mid-run, by
+        Stable-Baselines3 name (``{"learning_rate": 3e-4, "tau": 0.01}``; PPO's
+        ``{"clip_range": "lin_0.1", "n_epochs": 5}``): any other raises InvalidArgument
+        listing them. A running job puts the change in force after its current learner unit,
+        a paused one when resumed; the stream then has an UpdateEvent. An ended job raises
+        FailedPrecondition. The change is stored on the server before this returns.
+        """
+        request = pb.UpdateJobRequest(
+            job_id=job_id,
+            clear_stop_score=clear_stop_score,
+            hyperparams={k: convert.to_value(v) for k, v in (hyperparams or {}).items()},
+        )
+        if total_steps is not None:
+            request.total_steps = int(total_steps)
+        if stop_score is not None:
+            request.stop_score = float(stop_score)
+        if eval_every_steps is not None:
+            request.eval_every_steps = int(eval_every_steps)
+        if eval_episodes is not None:
+            request.eval_episodes = int(eval_episodes)
+        return convert.job(self._call("UpdateJob", request))
+
     # -- metrics -------------------------------------------------------------------------
 
     def watch(

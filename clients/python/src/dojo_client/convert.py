@@ -21,7 +21,9 @@ from .types import (
     JobState,
     Parameter,
     Space,
+    SettingChange,
     StateChangeEvent,
+    UpdateEvent,
 )
 
 _STATE_NAMES: dict[int, JobState] = {
@@ -221,6 +223,19 @@ def event(msg: pb.MetricEvent) -> Event:
         s = msg.state_change
         return StateChangeEvent(
             sequence=seq, time=time, state=state_from_proto(s.state), reason=s.reason
+        )
+    if kind == "update":
+        u = msg.update
+        changes = [
+            SettingChange(
+                name=c.name,
+                old_value=_integral(json_format.MessageToDict(c.old_value)),
+                new_value=_integral(json_format.MessageToDict(c.new_value)),
+            )
+            for c in u.changes
+        ]
+        return UpdateEvent(
+            sequence=seq, time=time, total_steps=u.total_steps, changes=changes, summary=u.summary
         )
     raise ValueError(f"metric event {seq} has no known payload ({kind!r})")
 

@@ -124,8 +124,29 @@ class StateChangeEvent:
     reason: str
 
 
+@dataclass(frozen=True)
+class SettingChange:
+    """One setting an UpdateJob changed: a hyperparameter or a job setting (`total_steps`)."""
+
+    name: str
+    old_value: Any
+    new_value: Any
+
+
+@dataclass(frozen=True)
+class UpdateEvent:
+    """An UpdateJob took effect: from step `total_steps` on, the job runs with `changes`."""
+
+    sequence: int
+    time: datetime | None
+    total_steps: int
+    changes: list[SettingChange]
+    summary: str
+    """In words: "hyperparameters changed at step 4000: learning_rate 0.001 -> 0.0003"."""
+
+
 #: Any event `Client.watch` yields.
-Event = Union[EpisodeEvent, EvaluationEvent, CheckpointEvent, StateChangeEvent]
+Event = Union[EpisodeEvent, EvaluationEvent, CheckpointEvent, StateChangeEvent, UpdateEvent]
 
 
 @dataclass(frozen=True)
