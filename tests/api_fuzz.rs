@@ -35,6 +35,9 @@
 //! ListJobs walking every record, a wide learner's build outlasting a stop, optimiser moments
 //! overflowing the checkpoint header, whole numbers past 2^53) are, and so is the first in
 //! PauseJob (a job out of the queue but not yet RUNNING was answered PENDING at once).
+//! UpdateJobs go to any job with any settings: a field wrong whatever the job (a budget out
+//! of range, a non-finite stop score, both setting and clearing it) must be refused naming it,
+//! and an accepted one must have named only hyperparameters the job's algorithm can change.
 //!
 //! proptest's `TestRunner` runs each worker's cases from a fixed ChaCha seed, so the requests
 //! are the same on every run (the replies depend on timing, which four concurrent workers make
@@ -138,6 +141,7 @@ enum Rpc {
     StopJob,
     PauseJob,
     ResumeJob,
+    UpdateJob,
     StreamMetrics,
     Act,
     ExportPolicy,
@@ -147,13 +151,14 @@ enum Rpc {
 }
 
 impl Rpc {
-    const ALL: [Rpc; 12] = [
+    const ALL: [Rpc; 13] = [
         Rpc::StartJob,
         Rpc::GetJob,
         Rpc::ListJobs,
         Rpc::StopJob,
         Rpc::PauseJob,
         Rpc::ResumeJob,
+        Rpc::UpdateJob,
         Rpc::StreamMetrics,
         Rpc::Act,
         Rpc::ExportPolicy,
@@ -170,6 +175,7 @@ impl Rpc {
             Rpc::StopJob => "/dojo.v1.DojoService/StopJob",
             Rpc::PauseJob => "/dojo.v1.DojoService/PauseJob",
             Rpc::ResumeJob => "/dojo.v1.DojoService/ResumeJob",
+            Rpc::UpdateJob => "/dojo.v1.DojoService/UpdateJob",
             Rpc::StreamMetrics => "/dojo.v1.DojoService/StreamMetrics",
             Rpc::Act => "/dojo.v1.DojoService/Act",
             Rpc::ExportPolicy => "/dojo.v1.DojoService/ExportPolicy",
@@ -188,6 +194,7 @@ impl Rpc {
             Rpc::StopJob => "dojo.v1.StopJobRequest",
             Rpc::PauseJob => "dojo.v1.PauseJobRequest",
             Rpc::ResumeJob => "dojo.v1.ResumeJobRequest",
+            Rpc::UpdateJob => "dojo.v1.UpdateJobRequest",
             Rpc::StreamMetrics => "dojo.v1.StreamMetricsRequest",
             Rpc::Act => "dojo.v1.ActRequest",
             Rpc::ExportPolicy => "dojo.v1.ExportPolicyRequest",
@@ -211,6 +218,7 @@ enum Call {
     Stop(pb::StopJobRequest),
     Pause(pb::PauseJobRequest),
     Resume(pb::ResumeJobRequest),
+    Update(pb::UpdateJobRequest),
     Stream(pb::StreamMetricsRequest),
     Act(pb::ActRequest),
     Export(pb::ExportPolicyRequest),
@@ -239,6 +247,7 @@ impl Call {
             Call::Stop(_) => Rpc::StopJob,
             Call::Pause(_) => Rpc::PauseJob,
             Call::Resume(_) => Rpc::ResumeJob,
+            Call::Update(_) => Rpc::UpdateJob,
             Call::Stream(_) => Rpc::StreamMetrics,
             Call::Act(_) => Rpc::Act,
             Call::Export(_) => Rpc::ExportPolicy,
@@ -257,6 +266,7 @@ impl Call {
             Call::Stop(r) => r.encode_to_vec(),
             Call::Pause(r) => r.encode_to_vec(),
             Call::Resume(r) => r.encode_to_vec(),
+            Call::Update(r) => r.encode_to_vec(),
             Call::Stream(r) => r.encode_to_vec(),
             Call::Act(r) => r.encode_to_vec(),
             Call::Export(r) => r.encode_to_vec(),
@@ -363,6 +373,7 @@ fn decode(rpc: Rpc, body: &[u8]) -> Result<Call, prost::DecodeError> {
         Rpc::StopJob => Call::Stop(pb::StopJobRequest::decode(body)?),
         Rpc::PauseJob => Call::Pause(pb::PauseJobRequest::decode(body)?),
         Rpc::ResumeJob => Call::Resume(pb::ResumeJobRequest::decode(body)?),
+        Rpc::UpdateJob => Call::Update(pb::UpdateJobRequest::decode(body)?),
         Rpc::StreamMetrics => Call::Stream(pb::StreamMetricsRequest::decode(body)?),
         Rpc::Act => Call::Act(pb::ActRequest::decode(body)?),
         Rpc::ExportPolicy => Call::Export(pb::ExportPolicyRequest::decode(body)?),
@@ -1465,6 +1476,42 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
             page_token,
         })
     });
+    let update = (
+        job_id(),
+        (
+            proptest::option::of(prop_oneof![
+                8 => 1u64..=100_000,
+                1 => select(vec![0, 10_000_000_000, 10_000_000_001, u64::MAX]),
+            ]),
+            proptest::option::of(prop_oneof![
+                8 => -2000.0f64..0.0,
+                1 => select(vec![f64::NAN, f64::INFINITY, f64::NEG_INFINITY]),
+            ]),
+            prop_oneof![10 => Just(false), 1 => Just(true)],
+            proptest::option::of(prop_oneof![
+                8 => 0u64..=5000,
+                1 => select(vec![10_000_000_001, u64::MAX]),
+            ]),
+            proptest::option::of(prop_oneof![8 => 0u32..=10, 1 => 1001u32..=u32::MAX]),
+        ),
+        prop_oneof![
+            3 => Just(BTreeMap::new()),
+            2 => btree_map(update_name(), update_value(), 1..3),
+        ],
+    )
+        .prop_map(
+            |(job_id, (total_steps, stop_score, clear, every, episodes), hyper)| {
+                Call::Update(pb::UpdateJobRequest {
+                    job_id,
+                    total_steps,
+                    stop_score,
+                    clear_stop_score: clear,
+                    eval_every_steps: every,
+                    eval_episodes: episodes,
+                    hyperparams: hyper.into_iter().collect(),
+                })
+            },
+        );
     let positions = || prop_oneof![4 => Just(0u64), 2 => 1u64..=20, 1 => Just(u64::MAX)];
     let stream = (job_id(), positions(), positions()).prop_map(|(job_id, from, after)| {
         Call::Stream(pb::StreamMetricsRequest {
@@ -1510,12 +1557,55 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
         5 => control(Control::Stop),
         4 => control(Control::Pause),
         4 => control(Control::Resume),
+        5 => update,
         5 => stream,
         10 => act,
         4 => export,
         3 => listing,
     ]
     .boxed()
+}
+
+/// Hyperparameter names of UpdateJobs: changeable ones of some algorithm, fixed ones, any.
+fn update_name() -> BoxedStrategy<String> {
+    prop_oneof![
+        6 => select(vec![
+            "learning_rate", "tau", "noise_std", "ent_coef", "target_entropy", "clip_range",
+            "target_kl", "n_epochs",
+        ])
+        .prop_map(String::from),
+        2 => select(vec!["net_arch", "gamma", "batch_size", "buffer_size", "n_steps"])
+            .prop_map(String::from),
+        1 => any_text(),
+    ]
+    .boxed()
+}
+
+/// Values of UpdateJob hyperparameters: plausible ones, words, and anything.
+fn update_value() -> BoxedStrategy<Value> {
+    prop_oneof![
+        4 => select(vec![1e-4, 3e-4, 0.01, 0.1, 0.5, 1.0, 2.0, 0.0, -1.0, 5.0, 1e9]).prop_map(num),
+        2 => select(vec!["lin_1e-4", "lin_0.1", "auto", "auto_0.5", "fast"]).prop_map(text),
+        1 => Just(null()),
+        1 => any_value(),
+    ]
+    .boxed()
+}
+
+/// What UpdateJob can change for `algo` (docs/API.md, UpdateJob).
+fn changeable(algo: &str) -> &'static [&'static str] {
+    match algo {
+        "ddpg" | "td3" => &["learning_rate", "tau", "noise_std"],
+        "sac" => &["learning_rate", "tau", "ent_coef", "target_entropy"],
+        "ppo" => &[
+            "learning_rate",
+            "clip_range",
+            "ent_coef",
+            "target_kl",
+            "n_epochs",
+        ],
+        _ => &[],
+    }
 }
 
 /// Encodings the wire format gets wrong, each a complete body.
@@ -2175,6 +2265,13 @@ fn long_strings(call: &Call) -> Vec<String> {
         Call::Stop(r) => out.push(r.job_id.clone()),
         Call::Pause(r) => out.push(r.job_id.clone()),
         Call::Resume(r) => out.push(r.job_id.clone()),
+        Call::Update(r) => {
+            out.push(r.job_id.clone());
+            for (k, v) in &r.hyperparams {
+                out.push(k.clone());
+                of_value(v, &mut out);
+            }
+        }
         Call::Stream(r) => out.push(r.job_id.clone()),
         Call::Act(r) => out.push(r.job_id.clone()),
         Call::Export(r) => out.push(r.job_id.clone()),
@@ -2543,6 +2640,41 @@ impl Ctx {
                     a.precondition = true;
                 }
             }
+            Call::Update(r) => {
+                let e = id_rules(&mut a, &r.job_id);
+                // Fields wrong whatever the job; a hyperparameter may be wrong for its algo.
+                let wrong = [
+                    (
+                        r.stop_score.is_some() && r.clear_stop_score,
+                        "clear_stop_score",
+                    ),
+                    (
+                        r.total_steps
+                            .is_some_and(|n| !(1..=10_000_000_000).contains(&n)),
+                        "total_steps",
+                    ),
+                    (r.stop_score.is_some_and(|x| !x.is_finite()), "stop_score"),
+                    (r.eval_episodes.is_some_and(|n| n > 1000), "eval_episodes"),
+                    (
+                        r.eval_every_steps.is_some_and(|n| n > 10_000_000_000),
+                        "eval_every_steps",
+                    ),
+                ];
+                for (_, path) in wrong.iter().filter(|(w, _)| *w) {
+                    a.invalid(*path);
+                    a.ok = false;
+                }
+                for k in r.hyperparams.keys() {
+                    a.invalid(format!("hyperparams.{}", quote(k)));
+                }
+                if !r.hyperparams.is_empty() {
+                    a.invalid("hyperparams");
+                }
+                if e != Exists::No {
+                    // Ended, being stopped, still pausing, or ending.
+                    a.precondition = true;
+                }
+            }
             Call::Stream(r) => {
                 id_rules(&mut a, &r.job_id);
             }
@@ -2650,6 +2782,8 @@ impl Ctx {
                 let spec = request.spec.as_ref().ok_or("no spec, yet accepted")?;
                 let key = &request.request_id;
                 let mut keys = lock(&self.keys);
+                // A retry returns the job as it is now, which an UpdateJob may have changed.
+                let retry = !key.is_empty() && keys.contains_key(key);
                 if let Some((_, id)) = keys.get(key).filter(|_| !key.is_empty()) {
                     if &job.job_id != id {
                         return Err(format!(
@@ -2666,7 +2800,7 @@ impl Ctx {
                 drop(keys);
                 lock(&self.stats).accepted += 1;
                 let stored = job.spec.as_ref().ok_or("the job has no spec")?;
-                if normalized(stored) != normalized(spec) {
+                if !retry && normalized(stored) != normalized(spec) {
                     return Err(format!(
                         "the job's spec is not the one submitted: {}",
                         cut(&format!("{stored:?}"), 3000)
@@ -2693,6 +2827,23 @@ impl Ctx {
                 let job = job_of(got)?;
                 if job.job_id != r.job_id || job.spec.is_none() {
                     return Err(format!("asked for {:?}, got {:?}", r.job_id, job.job_id));
+                }
+                check_failed(&job)?;
+                self.note(&job);
+            }
+            Call::Update(r) => {
+                let job = job_of(got)?;
+                if job.job_id != r.job_id {
+                    return Err(format!("updated {:?}, got {:?}", r.job_id, job.job_id));
+                }
+                let spec = job.spec.as_ref().ok_or("the job has no spec")?;
+                let can = changeable(&spec.algo);
+                if let Some(k) = r.hyperparams.keys().find(|k| !can.contains(&k.as_str())) {
+                    return Err(format!(
+                        "UpdateJob accepted {:?} for {}, which cannot change it",
+                        quote(k),
+                        spec.algo
+                    ));
                 }
                 check_failed(&job)?;
                 self.note(&job);
@@ -3015,6 +3166,7 @@ fn target_id(call: &Call) -> Option<u64> {
     }
     let id = match call {
         Call::Get(r) => &r.job_id,
+        Call::Update(r) => &r.job_id,
         Call::Stream(r) => &r.job_id,
         Call::Act(r) => &r.job_id,
         Call::Export(r) => &r.job_id,

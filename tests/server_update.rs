@@ -461,6 +461,39 @@ async fn a_change_before_a_job_ran_equals_starting_with_it() {
     assert_eq!(runs[0], runs[2]);
     assert_eq!(runs[1], runs[2]);
 
+    // A StartJob retried after an UpdateJob of its job is still the same request.
+    let request = pb::StartJobRequest {
+        spec: Some(sac_pendulum(800)),
+        request_id: "retried-after-an-update".into(),
+    };
+    let first = client
+        .start_job(request.clone())
+        .await
+        .expect("start")
+        .into_inner();
+    update(
+        &mut client,
+        pb::UpdateJobRequest {
+            job_id: first.job_id.clone(),
+            ..change()
+        },
+    )
+    .await
+    .expect("update");
+    let retried = client.start_job(request).await.expect("retry").into_inner();
+    assert_eq!(retried.job_id, first.job_id);
+    assert_eq!(
+        retried.spec.expect("spec").total_steps,
+        1000,
+        "the job as it is now"
+    );
+    client
+        .stop_job(pb::StopJobRequest {
+            job_id: first.job_id.clone(),
+        })
+        .await
+        .expect("stop");
+
     let status = update(
         &mut client,
         pb::UpdateJobRequest {

@@ -177,7 +177,7 @@ impl Manager {
             && let Some(&id) = submissions.get(key)
         {
             let existing = self.shared.job(id)?.record();
-            if existing.spec != valid.spec {
+            if *existing.submitted() != valid.spec {
                 return Err(JobError::AlreadyExists(format!(
                     "request_id {:?} already created {} with a different spec",
                     dojo_envs::shorten(key),
@@ -210,6 +210,7 @@ impl Manager {
             best_score: None,
             request_id: request_id.clone(),
             pending_changes: Vec::new(),
+            submitted_spec: None,
         };
         let submitted = Event {
             seq: 1,
@@ -473,12 +474,14 @@ impl Manager {
         }
         let pending = spec::merge_changes(&record.pending_changes, updated.changes);
         let Updated { spec, config, .. } = updated;
+        let submitted = Some(record.submitted().clone());
         let store = &self.shared.store;
         if has_runner {
             job.amend(store, |r| {
                 r.spec = spec;
                 r.config = config;
                 r.pending_changes = pending;
+                r.submitted_spec = submitted;
             })?;
         } else if !pending.is_empty() {
             let kind = EventKind::Update {
@@ -489,6 +492,7 @@ impl Manager {
                 r.spec = spec;
                 r.config = config;
                 r.pending_changes.clear();
+                r.submitted_spec = submitted;
             })?;
         } else {
             // Changed back to the values in force before a change not yet recorded.
@@ -496,6 +500,7 @@ impl Manager {
                 r.spec = spec;
                 r.config = config;
                 r.pending_changes.clear();
+                r.submitted_spec = submitted;
             })?;
         }
         drop(turn);
@@ -772,6 +777,7 @@ mod tests {
             best_score: None,
             request_id: None,
             pending_changes: Vec::new(),
+            submitted_spec: None,
         };
         let paused = Event {
             seq: 1,
@@ -837,6 +843,7 @@ mod tests {
             best_score: None,
             request_id: None,
             pending_changes: Vec::new(),
+            submitted_spec: None,
         };
         let started = Event {
             seq: 1,

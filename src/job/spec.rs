@@ -414,6 +414,17 @@ pub struct JobRecord {
     /// put in force (it does at its next unit, and records them then as an update event).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub pending_changes: Vec<Change>,
+    /// The spec as StartJob submitted it, once an UpdateJob has changed `spec`: a retry of
+    /// that StartJob (its `request_id`) is the same request as long as it matches this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub submitted_spec: Option<JobSpec>,
+}
+
+impl JobRecord {
+    /// The spec its StartJob submitted (validated: the algorithm's canonical name).
+    pub fn submitted(&self) -> &JobSpec {
+        self.submitted_spec.as_ref().unwrap_or(&self.spec)
+    }
 }
 
 /// The public id of job `id`.
