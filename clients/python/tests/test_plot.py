@@ -1,13 +1,14 @@
-"""The learning-curve PNG: a valid file with both curves drawn across the plot."""
+"""The PNGs: the learning curve with both curves drawn across the plot, and the sweep plot
+with one band and one mean line per configuration, each in its own colour."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from dojo_client import EpisodeEvent, plot_learning_curve
-from dojo_client.plot import MEAN_COLOR, RETURN_COLOR
+from dojo_client import BandCurve, EpisodeEvent, plot_band_curves, plot_learning_curve
+from dojo_client.plot import BAND_ALPHA, MEAN_COLOR, RETURN_COLOR, SWEEP_COLORS
 
-from helpers import PNG_SIGNATURE, colour_columns
+from helpers import PNG_SIGNATURE, blend, colour_columns
 
 
 def _episodes(n: int) -> list[EpisodeEvent]:
@@ -47,3 +48,34 @@ def test_an_empty_plot_has_no_curve(tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == PNG_SIGNATURE
     assert colour_columns(png, MEAN_COLOR) == (0, 0)
     assert colour_columns(png, RETURN_COLOR) == (0, 0)
+
+
+def _band(label: str, base: float, width: float) -> BandCurve:
+    steps = list(range(1000, 11_000, 1000))
+    mean = [base + 40.0 * i for i in range(len(steps))]
+    return BandCurve(label, steps, mean, [m - width for m in mean], [m + width for m in mean])
+
+
+def test_band_plot_draws_one_band_and_line_per_curve(tmp_path: Path) -> None:
+    png = tmp_path / "bands.png"
+    # Apart, so no band covers another: each shows its own colour over the white axes.
+    curves = [_band("c0", -1500.0, 80.0), _band("c1", -700.0, 80.0), _band("c2", 0.0, 0.0)]
+    plot_band_curves(curves, png, title="sweep")
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+    for i, color in enumerate(SWEEP_COLORS[:3]):
+        line_columns = colour_columns(png, color)[1]
+        assert line_columns > 300, (i, line_columns)  # the mean line spans the axes
+        band_pixels, band_columns = colour_columns(png, blend(color, BAND_ALPHA), tolerance=1)
+        if i < 2:
+            assert band_pixels > 5000 and band_columns > 300, (i, band_pixels, band_columns)
+        else:  # one seed: low == high, so no band, only the line
+            assert band_columns < 60, (i, band_pixels, band_columns)  # the legend's sample
+    assert colour_columns(png, SWEEP_COLORS[3])[0] == 0  # no fourth curve
+
+
+def test_an_empty_band_plot_has_no_curve(tmp_path: Path) -> None:
+    png = tmp_path / "empty.png"
+    plot_band_curves([], png)
+    for color in SWEEP_COLORS[:2]:
+        assert colour_columns(png, color) == (0, 0)
+        assert colour_columns(png, blend(color, BAND_ALPHA), tolerance=1) == (0, 0)

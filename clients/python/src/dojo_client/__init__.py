@@ -26,7 +26,7 @@ from .errors import (
     Unavailable,
 )
 from .frames import EPISODE_COLUMNS, episode_rows, episodes_frame
-from .plot import plot_learning_curve
+from .plot import BandCurve, plot_band_curves, plot_learning_curve
 from .types import (
     Algorithm,
     CheckpointEvent,
@@ -48,6 +48,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Algorithm",
     "AlreadyExists",
+    "BandCurve",
     "CheckpointEvent",
     "Client",
     "DEFAULT_ADDRESS",
@@ -73,5 +74,6 @@ __all__ = [
     "default_address",
     "episode_rows",
     "episodes_frame",
+    "plot_band_curves",
     "plot_learning_curve",
 ]
