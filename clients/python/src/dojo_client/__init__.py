@@ -9,6 +9,13 @@
         df = dojo.metrics(job.job_id)          # pandas DataFrame, one row per episode
         dojo.export_policy(job.job_id, "pendulum.safetensors")
 
+    from dojo_client import Sweep              # seeds and a grid, over several servers
+
+    sweep = Sweep("sac", "Pendulum-v1", 20_000, search={"learning_rate": [1e-3, 3e-4]},
+                  seeds=[0, 1, 2])
+    with Client("10.0.0.5:50051") as a, Client("10.0.0.6:50051") as b:
+        print(sweep.run([a, b]).table())       # final evaluations, mean +- std over seeds
+
 Results are dataclasses (`Job`, `EpisodeEvent`, ...); failures raise `DojoError` carrying
 the gRPC status code and the server's message. The gRPC stubs in `dojo_client._proto` were
 generated from the dojo repository's proto/ when this package was built.
@@ -27,6 +34,16 @@ from .errors import (
 )
 from .frames import EPISODE_COLUMNS, episode_rows, episodes_frame
 from .plot import BandCurve, plot_band_curves, plot_learning_curve
+from .sweep import (
+    ConfigResult,
+    Run,
+    RunResult,
+    Sweep,
+    SweepError,
+    SweepInterrupted,
+    SweepResult,
+    parse_seeds,
+)
 from .types import (
     Algorithm,
     CheckpointEvent,
@@ -51,6 +68,7 @@ __all__ = [
     "BandCurve",
     "CheckpointEvent",
     "Client",
+    "ConfigResult",
     "DEFAULT_ADDRESS",
     "DojoError",
     "EPISODE_COLUMNS",
@@ -67,13 +85,20 @@ __all__ = [
     "NotFound",
     "Parameter",
     "ResourceExhausted",
+    "Run",
+    "RunResult",
     "Space",
     "StateChangeEvent",
+    "Sweep",
+    "SweepError",
+    "SweepInterrupted",
+    "SweepResult",
     "Unauthenticated",
     "Unavailable",
     "default_address",
     "episode_rows",
     "episodes_frame",
+    "parse_seeds",
     "plot_band_curves",
     "plot_learning_curve",
 ]

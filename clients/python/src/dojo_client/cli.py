@@ -1,7 +1,7 @@
-"""`dojo-client`: the command-line tool over `Client`.
+"""`dojo-client`: the command-line tool over `Client` (and `Sweep` for `dojo-client sweep`).
 
 Exit codes: 0 success, 1 the watched job ended FAILED, 2 usage or connection error (any
-error the server returns, too: the message names its status code).
+error the server returns, too: the message names its status code), 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -16,6 +16,16 @@ from typing import Any, Sequence, TextIO
 from .client import Client, default_address
 from .errors import DojoError
 from .plot import plot_learning_curve
+from .sweep import (
+    Sweep,
+    SweepError,
+    SweepInterrupted,
+    format_table,
+    format_value,
+    is_range,
+    load_sweep_file,
+    parse_seeds,
+)
 from .types import (
     CheckpointEvent,
     EpisodeEvent,
@@ -28,6 +38,15 @@ from .types import (
 EXIT_OK = 0
 EXIT_JOB_FAILED = 1
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+def _json_or_text(raw: str) -> Any:
+    """`raw` read as JSON when it parses (64, [64, 64], true), else the string itself."""
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -36,11 +55,21 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     key, sep, raw = text.partition("=")
     if not sep or not key:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    return key.strip(), _json_or_text(raw)
+
+
+def parse_choices(text: str) -> tuple[str, list[Any]]:
+    """``key=v1,v2,...``: the values comma-separated, each read as `parse_assignment` reads
+    one (``learning_rate=1e-3,3e-4``, ``net_arch=[64,64],[256,256]``, ``ent_coef=auto,0.1``).
+    One value (``net_arch=[64,64]``) is a list of one."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key or not raw:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE[,VALUE...], got {text!r}")
     try:
-        value: Any = json.loads(raw)
+        values = json.loads(f"[{raw}]")  # numbers, lists and quoted strings, commas and all
     except json.JSONDecodeError:
-        value = raw
-    return key.strip(), value
+        values = [_json_or_text(part) for part in raw.split(",")]
+    return key.strip(), values
 
 
 def parse_label(text: str) -> tuple[str, str]:
@@ -58,8 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--address",
-        default=default_address(),
-        help="server HOST:PORT (default: $DOJO_ADDRESS or 127.0.0.1:50051)",
+        action="append",
+        default=None,
+        help="server HOST:PORT (default: $DOJO_ADDRESS or 127.0.0.1:50051); "
+        "repeat it for a sweep over several servers",
     )
     p.add_argument("--token", default=None, help="bearer token, for servers run with --token")
     p.add_argument("--tls", action="store_true", help="connect over TLS")
@@ -69,32 +100,45 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("start", help="start a job; prints its id as the last line")
     s.add_argument("algo", help="algorithm: sac, td3, ddpg")
     s.add_argument("env", help="environment id, e.g. Pendulum-v1")
-    s.add_argument("--steps", type=int, default=100_000, help="budget in env steps")
     s.add_argument("--seed", type=int, default=None, help="seed (default 0)")
-    s.add_argument(
-        "--set",
-        dest="hyperparams",
-        action="append",
-        type=parse_assignment,
-        default=[],
-        metavar="KEY=VALUE",
-        help="hyperparameter override, value as JSON: --set net_arch=[64,64] --set ent_coef=auto",
+    _add_job_options(s, sweep=False)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="grid or random search over hyperparameters and seeds, over one or more servers",
+        description="Runs every configuration with every seed as a job, spread over the "
+        "servers, then prints the final evaluations per configuration (mean +- std over "
+        "seeds). Ctrl-C stops the sweep's jobs and prints the partial table.",
     )
-    s.add_argument(
-        "--env-param",
-        dest="env_params",
-        action="append",
-        type=parse_assignment,
-        default=[],
-        metavar="KEY=VALUE",
-        help="environment parameter, e.g. --env-param g=9.81",
+    sw.add_argument("algo", nargs="?", default=None, help="algorithm (or `algo` in --file)")
+    sw.add_argument("env", nargs="?", default=None, help="environment id (or `env` in --file)")
+    sw.add_argument(
+        "-f", "--file", default=None, metavar="SWEEP.json",
+        help="the sweep as JSON (or YAML with PyYAML); options given here override it",
+    )  # fmt: skip
+    sw.add_argument(
+        "--address", dest="sweep_addresses", action="append", default=[], metavar="HOST:PORT",
+        help="a server to run on; repeat for several (with the global --address too)",
+    )  # fmt: skip
+    sw.add_argument("--seeds", default=None, help="seeds: 0-4, 0,2,5 or 0-2,7 (default 0)")
+    _add_job_options(sw, sweep=True)
+    sw.add_argument(
+        "--random", type=int, default=None, metavar="N",
+        help="draw N configurations at random instead of running the whole grid",
+    )  # fmt: skip
+    sw.add_argument(
+        "--sweep-seed", type=int, default=None, help="seed of the random draws (default 0)"
     )
-    s.add_argument("--stop-score", type=float, default=None, help="succeed at this 100-ep mean")
-    s.add_argument("--name", default=None, help="display name")
-    s.add_argument(
-        "--label", dest="labels", action="append", type=parse_label, default=[], metavar="K=V"
-    )
-    s.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps (0: never)")
+    sw.add_argument(
+        "--jobs-per-server", type=int, default=None, metavar="N",
+        help="at most N unfinished jobs of the sweep on each server, the next run going to "
+        "the least loaded (default: submit every run at once; servers queue the excess)",
+    )  # fmt: skip
+    sw.add_argument(
+        "--plot", default=None, metavar="FILE.png",
+        help="write the mean evaluation curves with a min-max band over seeds",
+    )  # fmt: skip
+    sw.add_argument("--dry-run", action="store_true", help="print the planned runs and exit")
 
     ls = sub.add_parser("list", help="list jobs, newest first")
     ls.add_argument("--state", default=None, choices=[s.value for s in JobState], type=str.upper)
@@ -128,6 +172,54 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("envs", help="list the environments")
     sub.add_parser("algos", help="list the algorithms and their defaults")
     return p
+
+
+def _add_job_options(p: argparse.ArgumentParser, *, sweep: bool) -> None:
+    """The options of a job's spec that `start` and `sweep` share. For `sweep`, `--set` takes
+    comma-separated values to search over, and unset options leave the --file's values."""
+    p.add_argument(
+        "--steps", type=int, default=None if sweep else 100_000,
+        help="budget in env steps per run (required, here or in --file)"
+        if sweep else "budget in env steps",
+    )  # fmt: skip
+    if sweep:
+        p.add_argument(
+            "--set", dest="hyperparams", action="append", type=parse_choices, default=[],
+            metavar="KEY=VALUE[,VALUE...]",
+            help="hyperparameter: one value is fixed, several are searched "
+            "(--set learning_rate=1e-3,3e-4 --set net_arch=[64,64])",
+        )  # fmt: skip
+    else:
+        p.add_argument(
+            "--set", dest="hyperparams", action="append", type=parse_assignment, default=[],
+            metavar="KEY=VALUE",
+            help="hyperparameter override, value as JSON: --set net_arch=[64,64] "
+            "--set ent_coef=auto",
+        )  # fmt: skip
+    p.add_argument(
+        "--env-param", dest="env_params", action="append", type=parse_assignment, default=[],
+        metavar="KEY=VALUE", help="environment parameter, e.g. --env-param g=9.81",
+    )  # fmt: skip
+    p.add_argument("--stop-score", type=float, default=None, help="succeed at this 100-ep mean")
+    p.add_argument(
+        "--name",
+        default=None,
+        help="the sweep's name, its jobs' `sweep` label (default sweep-<UTC time>)"
+        if sweep
+        else "display name",
+    )
+    p.add_argument(
+        "--label", dest="labels", action="append", type=parse_label, default=[], metavar="K=V"
+    )
+    p.add_argument(
+        "--eval-every", type=int, default=None if sweep else 0,
+        help="evaluate every N steps (default a tenth of --steps)"
+        if sweep else "evaluate every N steps (0: never)",
+    )  # fmt: skip
+    p.add_argument(
+        "--eval-episodes", type=int, default=None if sweep else 0,
+        help="episodes per evaluation (default the server's 5)",
+    )  # fmt: skip
 
 
 def _jsonable(value: Any) -> Any:
@@ -208,13 +300,135 @@ def watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
     return EXIT_JOB_FAILED if final is JobState.FAILED else EXIT_OK
 
 
+def sweep_from_args(args: argparse.Namespace) -> Sweep:
+    """The sweep the command line describes: the --file's settings, overridden by the options
+    (a `--set` key replaces the file's entry for it, fixed or searched)."""
+    source = args.file or "sweep"
+    data = load_sweep_file(args.file) if args.file else {}
+    for key, given in (("algo", args.algo), ("env", args.env), ("steps", args.steps)):
+        if given is None and data.get(key) is None:
+            option = key.upper() if key != "steps" else "--steps N"
+            raise SweepError(f"{source}: {option} is required (on the command line or in --file)")
+    options = {
+        "algo": args.algo, "env": args.env, "steps": args.steps, "name": args.name,
+        "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+        "stop_score": args.stop_score, "random": args.random, "sweep_seed": args.sweep_seed,
+    }  # fmt: skip
+    data.update({key: value for key, value in options.items() if value is not None})
+    if args.seeds is not None:
+        data["seeds"] = parse_seeds(args.seeds)
+    tables = {}
+    for key in ("hyperparams", "search", "env_params", "labels"):
+        table = data.get(key) or {}
+        if not isinstance(table, dict):
+            raise SweepError(f"{source}: {key}: a mapping of name to value, got {table!r}")
+        tables[key] = dict(table)
+    for key, values in args.hyperparams:
+        tables["hyperparams"].pop(key, None)
+        tables["search"].pop(key, None)
+        if len(values) > 1:
+            tables["search"][key] = values
+        elif is_range(values[0]):
+            tables["search"][key] = values[0]
+        else:
+            tables["hyperparams"][key] = values[0]
+    tables["env_params"].update(dict(args.env_params))
+    tables["labels"].update(dict(args.labels))
+    return Sweep.from_dict({**data, **tables}, source=source)
+
+
+def print_plan(sweep: Sweep, addresses: Sequence[str], per_server: int | None, out: TextIO) -> None:
+    """The planned runs, one a line: index, configuration, seed, server, searched values."""
+    runs = sweep.runs()
+    configs = sweep.configurations()
+    print(
+        f"# sweep {sweep.name}: {len(configs)} configurations x {len(sweep.seeds)} seeds = "
+        f"{len(runs)} runs of {sweep.algo} on {sweep.env}, {sweep.steps} steps each, "
+        f"evaluated every {sweep.eval_every_steps} steps",
+        file=out,
+    )
+    if sweep.hyperparams:
+        print(f"# fixed: {json.dumps(dict(sweep.hyperparams))}", file=out)
+    if per_server is None:
+        print(f"# all submitted at once, round-robin over {len(addresses)} servers", file=out)
+    else:
+        print(
+            f"# at most {per_server} at a time on each of {len(addresses)} servers, "
+            "each next run to the least loaded",
+            file=out,
+        )
+    keys = list(sweep.search)
+    header = ["RUN", "CONFIG", "SEED", *(["SERVER"] if per_server is None else []), *keys]
+    rows = []
+    for i, r in enumerate(runs):
+        server = [addresses[i % len(addresses)]] if per_server is None else []
+        values = [format_value(configs[r.config][k]) for k in keys]
+        rows.append([str(i), str(r.config), str(r.seed), *server, *values])
+    print(format_table(header, rows), file=out)
+
+
+def sweep_command(args: argparse.Namespace, out: TextIO) -> int:
+    """`dojo-client sweep`: plans, runs over the servers, prints the table, writes the plot."""
+    sweep = sweep_from_args(args)
+    addresses = list(dict.fromkeys([*(args.address or []), *args.sweep_addresses]))
+    addresses = addresses or [default_address()]
+    if args.dry_run:
+        print_plan(sweep, addresses, args.jobs_per_server, out)
+        return EXIT_OK
+    root = _read_ca(args)
+    clients = [
+        Client(a, token=args.token, tls=args.tls, root_certificates=root) for a in addresses
+    ]
+    try:
+        print(
+            f"# sweep {sweep.name}: {len(sweep.configurations())} configurations x "
+            f"{len(sweep.seeds)} seeds on {len(clients)} servers "
+            f"(dojo-client list --label sweep={sweep.name})",
+            file=out,
+            flush=True,
+        )
+        code = EXIT_OK
+        try:
+            result = sweep.run(
+                clients,
+                jobs_per_server=args.jobs_per_server,
+                progress=lambda line: print(f"# {line}", file=out, flush=True),
+            )
+        except SweepInterrupted as e:
+            result, code = e.result, EXIT_INTERRUPTED
+            print("# interrupted: the unfinished jobs were stopped; partial results", file=out)
+        print(
+            "# final evaluation per configuration, best first: mean +- std over seeds of "
+            "each run's last evaluation",
+            file=out,
+        )
+        print(result.table(), file=out, flush=True)
+        if args.plot:
+            result.plot(args.plot)
+            print(f"# plot written to {args.plot}", file=out)
+        return code
+    finally:
+        for c in clients:
+            c.close()
+
+
+def _read_ca(args: argparse.Namespace) -> bytes | None:
+    """The --ca-cert file's bytes, if given."""
+    if not args.ca_cert:
+        return None
+    with open(args.ca_cert, "rb") as f:
+        return f.read()
+
+
 def run(args: argparse.Namespace, out: TextIO) -> int:
     """Runs one parsed command against the server; returns the exit code."""
-    root = None
-    if args.ca_cert:
-        with open(args.ca_cert, "rb") as f:
-            root = f.read()
-    with Client(args.address, token=args.token, tls=args.tls, root_certificates=root) as client:
+    if args.command == "sweep":
+        return sweep_command(args, out)
+    if args.address and len(args.address) > 1:
+        raise ValueError(f"{args.command} talks to one server; only sweep takes several --address")
+    address = args.address[0] if args.address else default_address()
+    root = _read_ca(args)
+    with Client(address, token=args.token, tls=args.tls, root_certificates=root) as client:
         if args.command == "start":
             job = client.start_job(
                 args.algo,
@@ -227,6 +441,7 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 name=args.name,
                 labels=dict(args.labels),
                 eval_every_steps=args.eval_every,
+                eval_episodes=args.eval_episodes,
             )
             print(
                 f"started {job.job_id} ({job.state.value}): {job.spec.algo} on {job.spec.env}",
@@ -279,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"dojo-client: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":
