@@ -24,16 +24,29 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         )
 
 
-@pytest.fixture(scope="session")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DojoServer]:
-    """One `dojo serve` shared by the session's tests."""
-    srv = DojoServer(
-        tmp_path_factory.mktemp("dojo") / "data",
+def _session_server(tmp_path_factory: pytest.TempPathFactory, name: str) -> DojoServer:
+    """A started `dojo serve` with two job slots and the tests' memory limit."""
+    return DojoServer(
+        tmp_path_factory.mktemp(name) / "data",
         "--max-jobs",
         "2",
         "--memory-limit-mb",
         str(MEMORY_LIMIT_MB),
     ).start()
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DojoServer]:
+    """One `dojo serve` shared by the session's tests."""
+    srv = _session_server(tmp_path_factory, "dojo")
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="session")
+def second_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DojoServer]:
+    """Another `dojo serve`, as a second machine, for tests that spread jobs over two."""
+    srv = _session_server(tmp_path_factory, "dojo2")
     yield srv
     srv.stop()
 
