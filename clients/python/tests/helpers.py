@@ -39,13 +39,11 @@ def blend(color: str | RGB, alpha: float, over: str | RGB = "#ffffff") -> RGB:
     """The colour `color` painted at opacity `alpha` over `over` (white: the empty axes)."""
     top = hex_rgb(color) if isinstance(color, str) else color
     bottom = hex_rgb(over) if isinstance(over, str) else over
-    r, g, b = (round(alpha * t + (1 - alpha) * u) for t, u in zip(top, bottom))
+    r, g, b = (round(alpha * t + (1 - alpha) * u) for t, u in zip(top, bottom, strict=True))
     return r, g, b
 
 
-def colour_columns(
-    png: Path, color: str | RGB, tolerance: int = 0
-) -> tuple[int, int]:
+def colour_columns(png: Path, color: str | RGB, tolerance: int = 0) -> tuple[int, int]:
     """How many pixels of `color` (each channel within `tolerance`) the PNG has, and how many
     image columns hold one.
 

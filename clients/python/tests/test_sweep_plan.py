@@ -136,7 +136,9 @@ def test_bad_seeds_say_what_is_wrong(text: str, message: str) -> None:
         ({"steps": 0}, "steps: a whole number >= 1, got 0"),
         ({"eval_every": 0}, "eval_every: a whole number from 1 to steps (3000), got 0"),
         ({"random": 0}, "random: the number of configurations to draw, >= 1, got 0"),
+        ({"random": 3}, "random: a random search needs search entries to draw from"),
         ({"seeds": []}, "seeds: at least one seed"),
+        ({"stop_score": "high"}, "stop_score: a number, got 'high'"),
         ({"name": "x" * 181}, "name: 1 to 180 characters"),
     ],
 )  # fmt: skip

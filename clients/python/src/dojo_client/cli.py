@@ -376,9 +376,7 @@ def sweep_command(args: argparse.Namespace, out: TextIO) -> int:
         print_plan(sweep, addresses, args.jobs_per_server, out)
         return EXIT_OK
     root = _read_ca(args)
-    clients = [
-        Client(a, token=args.token, tls=args.tls, root_certificates=root) for a in addresses
-    ]
+    clients = [Client(a, token=args.token, tls=args.tls, root_certificates=root) for a in addresses]
     try:
         print(
             f"# sweep {sweep.name}: {len(sweep.configurations())} configurations x "

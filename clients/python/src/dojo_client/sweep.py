@@ -90,7 +90,7 @@ def _range(key: str, entry: Mapping[str, Any]) -> Range:
     if len(entry) != 1 or next(iter(entry)) not in RANGE_KINDS:
         raise SweepError(
             f"{where}: a range is one of {', '.join(RANGE_KINDS)} with [low, high], "
-            f"e.g. {{\"log_uniform\": [1e-4, 1e-3]}}; got {json.dumps(entry)}"
+            f'e.g. {{"log_uniform": [1e-4, 1e-3]}}; got {json.dumps(entry)}'
         )
     kind, bounds = next(iter(entry.items()))
     if (
@@ -214,6 +214,12 @@ class Sweep:
             raise SweepError(
                 f"random: the number of configurations to draw, >= 1, got {self.random!r}"
             )
+        if self.random is not None and not self.search:
+            raise SweepError("random: a random search needs search entries to draw from")
+        if self.stop_score is not None and (
+            isinstance(self.stop_score, bool) or not isinstance(self.stop_score, (int, float))
+        ):
+            raise SweepError(f"stop_score: a number, got {self.stop_score!r}")
         if not isinstance(self.sweep_seed, int):
             raise SweepError(f"sweep_seed: a whole number, got {self.sweep_seed!r}")
         object.__setattr__(self, "seeds", tuple(_check_seeds(self.seeds)))
@@ -243,9 +249,7 @@ class Sweep:
                 )
             return span
         if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or not values:
-            raise SweepError(
-                f"search.{key}: a non-empty list of values or a range, got {values!r}"
-            )
+            raise SweepError(f"search.{key}: a non-empty list of values or a range, got {values!r}")
         return list(values)
 
     @classmethod
@@ -299,7 +303,7 @@ class Sweep:
         if self.random is None:
             keys = list(axes)
             grid = itertools.product(*(axes[k] for k in keys))  # only lists without random
-            return [dict(zip(keys, values)) for values in grid]
+            return [dict(zip(keys, values, strict=True)) for values in grid]
         rng = random_module.Random(self.sweep_seed)
         return [
             {
@@ -509,7 +513,7 @@ def format_table(
     def line(row: Sequence[str]) -> str:
         cells = [
             cell.ljust(w) if i in left else cell.rjust(w)
-            for i, (cell, w) in enumerate(zip(row, widths))
+            for i, (cell, w) in enumerate(zip(row, widths, strict=True))
         ]
         return "  ".join(cells).rstrip()
 
@@ -675,9 +679,25 @@ class _Runner:
             f"{job.state.value}, {score}"
         )
 
+    def _adopt_unseen(self) -> None:
+        """Adds to `active` the sweep's unfinished jobs a server created but whose StartJob
+        answer was lost to the interruption, found by their labels."""
+        plan = {(str(r.config), str(r.seed)): r for r in self.sweep.runs()}
+        known = {(a.server, a.job_id) for a in self.active}
+        for server, client in enumerate(self.clients):
+            try:
+                jobs = client.list_jobs(labels={"sweep": self.sweep.name})
+            except DojoError:
+                continue  # unreachable: nothing to stop there that we could reach anyway
+            for job in jobs:
+                key = (job.spec.labels.get("config", ""), job.spec.labels.get("seed", ""))
+                if not job.ended and (server, job.job_id) not in known and key in plan:
+                    self.active.append(_Active(plan[key], server, job.job_id))
+
     def _stop_active(self) -> None:
         """Stops every unfinished job (in parallel; StopJob takes up to ~1.5 s) and records it."""
         self.queue.clear()
+        self._adopt_unseen()
         if not self.active:
             return
         self.say(f"stopping {len(self.active)} unfinished jobs")
