@@ -3,10 +3,13 @@ labels each server lists, the plot's bands, one job per server at a time, and Ct
 
 from __future__ import annotations
 
-import select
+import itertools
+import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -101,10 +104,12 @@ def test_one_job_per_server_at_a_time_from_python(
     (config,) = result.configs
     assert config.n == 4 and config.steps == (1000, 1000) and config.note() == ""
     assert sum(line.startswith("submitted job-") for line in lines) == 4
-    for jobs in per_server:
-        assert len(jobs) == 2  # least loaded: the servers take turns
-        older, newer = sorted(jobs, key=lambda j: j.job_id)
-        assert older.ended_at and newer.created_at and newer.created_at >= older.ended_at
+    # Each server ran some; the next run goes to whichever has room first, so not always 2+2.
+    assert sorted(len(jobs) for jobs in per_server) in ([1, 3], [2, 2]), per_server
+    for jobs in per_server:  # one at a time: each job submitted after the previous ended
+        ordered = sorted(jobs, key=lambda j: int(j.job_id.split("-")[1]))
+        for older, newer in itertools.pairwise(ordered):
+            assert older.ended_at and newer.created_at and newer.created_at >= older.ended_at
 
     with Client(server.address) as a:  # a name in use is refused before anything runs
         with pytest.raises(ValueError, match="the sweep name 'one-at-a-time' is taken"):
@@ -112,7 +117,7 @@ def test_one_job_per_server_at_a_time_from_python(
 
 
 def test_ctrl_c_stops_the_jobs_and_prints_the_partial_table(
-    server: DojoServer, second_server: DojoServer
+    server: DojoServer, second_server: DojoServer, tmp_path: Path
 ) -> None:
     script = Path(sys.executable).parent / "dojo-client"
     argv = [str(script), "sweep", "sac", "Pendulum-v1", "--steps", "10000000",
@@ -120,22 +125,42 @@ def test_ctrl_c_stops_the_jobs_and_prints_the_partial_table(
             "--set", "net_arch=[16,16]", "--set", "batch_size=16", "--set", "learning_starts=100",
             "--set", "learning_rate=1e-3,3e-4",
             "--address", server.address, "--address", second_server.address]  # fmt: skip
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # stderr to a file, so it can never fill a pipe; PYTHONFAULTHANDLER makes SIGABRT print
+    # every thread's stack there, to show where a sweep that does not stop is stuck.
+    stderr = (tmp_path / "stderr.txt").open("w+")
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=stderr, text=True, env=env)
     assert proc.stdout is not None
+    lines: queue.Queue[str] = queue.Queue()  # stdout, line by line, read by a thread
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True)
+    reader.start()
+    seen: list[str] = []
     try:
-        submitted, deadline = 0, time.monotonic() + 20
-        while submitted < 2 and time.monotonic() < deadline:
-            if select.select([proc.stdout], [], [], 0.1)[0]:
-                submitted += proc.stdout.readline().startswith("# submitted job-")
-        assert submitted == 2, "the sweep did not submit its two jobs"
+        deadline = time.monotonic() + 20
+        while sum(x.startswith("# submitted job-") for x in seen) < 2:
+            assert time.monotonic() < deadline, f"the sweep did not submit its two jobs: {seen}"
+            try:
+                seen.append(lines.get(timeout=0.1))
+            except queue.Empty:
+                pass
         time.sleep(1.0)  # let them train a little
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            proc.wait(timeout=10)
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, (proc.returncode, err)
+    while not lines.empty():
+        seen.append(lines.get())
+    stderr.seek(0)
+    out, err = "".join(seen), stderr.read()
+    stderr.close()
+    assert proc.returncode == 130, f"exit {proc.returncode}\nstdout:\n{out}\nstderr:\n{err}"
     assert "# interrupted: the unfinished jobs were stopped; partial results" in out, out
     rows = _table(out)
     assert set(rows) == {"0", "1"}, out

@@ -15,7 +15,7 @@ from typing import Any, Sequence, TextIO
 
 from .client import Client, default_address
 from .errors import DojoError
-from .plot import plot_learning_curve
+from .plot import plot_learning_curve, require_matplotlib
 from .sweep import (
     Sweep,
     SweepError,
@@ -375,6 +375,8 @@ def sweep_command(args: argparse.Namespace, out: TextIO) -> int:
     if args.dry_run:
         print_plan(sweep, addresses, args.jobs_per_server, out)
         return EXIT_OK
+    if args.plot:
+        require_matplotlib()  # now, rather than after the sweep
     root = _read_ca(args)
     clients = [Client(a, token=args.token, tls=args.tls, root_certificates=root) for a in addresses]
     try:
@@ -488,7 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DojoError as e:
         print(f"dojo-client: {e.code_name}: {e.message}", file=sys.stderr)
         return EXIT_USAGE
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, ImportError) as e:
         print(f"dojo-client: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -47,6 +47,12 @@ def _pyplot() -> Any:
     return plt
 
 
+def require_matplotlib() -> None:
+    """Raises the ImportError saying what to install when matplotlib is missing, before a long
+    run whose end is a plot."""
+    _pyplot()
+
+
 def _save(
     plt: Any, fig: Any, ax: Any, path: str | os.PathLike[str], title: str, legend: str | None
 ) -> None:
