@@ -7,10 +7,12 @@
 //! has sent and going back to the store whenever the hub skips ahead (a lagging receiver), so
 //! a reader never sees a metric that could be lost and never slows the runner.
 
+mod early_stop;
 mod error;
 mod event;
 mod handle;
 pub mod policy_file;
+mod retention;
 mod runner;
 mod spec;
 pub mod store;
@@ -27,14 +29,16 @@ use tokio::sync::watch;
 
 use crate::algo::noise::LearnRng;
 
+pub use early_stop::{EarlyStop, EarlyStopState, ScoredStep};
 pub use error::JobError;
 pub use event::{Event, EventKind, JobState, now_ms};
 use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
+pub use retention::{CheckpointChoice, CheckpointInfo, Retention};
 pub use runner::{due, eval_seed};
 pub use spec::{
-    DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_TOTAL_STEPS,
-    Validated, check_names, parse_id, public_id, validate,
+    DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobRecord, JobSpec, MAX_KEEP_CHECKPOINTS,
+    MAX_TOTAL_STEPS, Validated, check_names, parse_id, public_id, validate,
 };
 pub use store::Store;
 pub use stream::EventStream;
@@ -208,6 +212,7 @@ impl Manager {
             checkpoint_step: 0,
             best_score: None,
             request_id: request_id.clone(),
+            early_stop: EarlyStopState::default(),
         };
         let submitted = Event {
             seq: 1,
@@ -447,6 +452,47 @@ impl Manager {
         )))
     }
 
+    /// Job `id`'s kept checkpoints, oldest first, with the evaluation recorded at each one's
+    /// step. Blocking: it reads the job's directory and its evaluations.
+    pub fn checkpoints(&self, id: u64) -> Result<Vec<CheckpointInfo>, JobError> {
+        let job = self.shared.job(id)?;
+        let store = &self.shared.store;
+        let files = store.checkpoints(id, job.record().checkpoint_step)?;
+        if files.is_empty() {
+            return Ok(Vec::new());
+        }
+        Ok(retention::describe(&files, &store.evaluations(id)?))
+    }
+
+    /// The kept checkpoint of job `id` that `choice` picks (with its file, for a job started
+    /// from it); FAILED_PRECONDITION naming the kept steps when there is none. Blocking: see
+    /// [`Manager::checkpoints`].
+    pub fn find_checkpoint(
+        &self,
+        id: u64,
+        choice: CheckpointChoice,
+    ) -> Result<CheckpointInfo, JobError> {
+        let kept = self.checkpoints(id)?;
+        if let Some(found) = retention::choose(&kept, choice) {
+            return Ok(found.clone());
+        }
+        let what = match choice {
+            CheckpointChoice::Latest => "checkpoint".to_owned(),
+            CheckpointChoice::Best => "checkpoint of its best evaluation".to_owned(),
+            CheckpointChoice::Step(s) => format!("checkpoint at step {s}"),
+        };
+        let steps: Vec<String> = kept.iter().map(|c| c.step.to_string()).collect();
+        let kept = if steps.is_empty() {
+            "none".to_owned()
+        } else {
+            format!("those of steps {}", steps.join(", "))
+        };
+        Err(JobError::FailedPrecondition(format!(
+            "{} has no {what}; it keeps {kept}",
+            public_id(id)
+        )))
+    }
+
     /// Applies a policy to one observation. Blocking: see [`Manager::policy`].
     pub fn act(
         &self,
@@ -522,10 +568,6 @@ fn policy_path(store: &Store, id: u64, which: Which) -> PathBuf {
     })
 }
 
-/// Where a job's training checkpoint lives.
-fn checkpoint_path(store: &Store, id: u64) -> PathBuf {
-    store.job_dir(id).join("checkpoint.safetensors")
-}
 
 impl Shared {
     fn job(&self, id: u64) -> Result<Arc<JobHandle>, JobError> {
@@ -681,6 +723,7 @@ mod tests {
             checkpoint_step: 200,
             best_score: None,
             request_id: None,
+            early_stop: EarlyStopState::default(),
         };
         let paused = Event {
             seq: 1,
@@ -745,6 +788,7 @@ mod tests {
             checkpoint_step: 0,
             best_score: None,
             request_id: None,
+            early_stop: EarlyStopState::default(),
         };
         let started = Event {
             seq: 1,

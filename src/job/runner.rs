@@ -12,8 +12,9 @@ use std::time::Duration;
 use crate::algo::{self, EpisodeMetrics, LearnError, Learner};
 
 use super::{
-    EventKind, JobError, JobHandle, JobState, STOP_GRACE, Shared, Snapshot, StopRequest, Which,
-    checkpoint_path, now_ms, policy_file, policy_path, public_id, validate,
+    EventKind, JobError, JobHandle, JobState, Retention, STOP_GRACE, ScoredStep, Shared,
+    Snapshot, StopRequest, Which, now_ms, policy_file, policy_path, public_id, retention,
+    validate,
 };
 
 /// How a run ended, short of an error.
@@ -131,6 +132,9 @@ struct Recorded {
     episodes: u64,
     eval_step: u64,
     checkpoint_step: u64,
+    /// The best evaluation recorded, whose checkpoint retention keeps (known only when it
+    /// does).
+    best_eval: Option<ScoredStep>,
 }
 
 /// Whether something done every `every` steps, last done at step `last`, is due at step `t`:
@@ -200,8 +204,8 @@ fn run_job(
     let store = &shared.store;
     let record = job.record();
     let spec = record.spec.clone();
-    let ckpt = checkpoint_path(store, job.id);
     super::store::remove_leftovers(&store.job_dir(job.id));
+    super::store::remove_leftovers(&store.checkpoint_dir(job.id));
     // RUNNING is recorded as soon as the job has its thread (before a fresh learner is built),
     // so a job is PENDING only while it waits for a slot.
     let running = |how: String| {
@@ -223,15 +227,22 @@ fn run_job(
     // current limits refuse (a network no stop could interrupt) ends FAILED with the reason
     // instead of taking its slot at every start.
     let valid = validate(&spec)?;
-    let (made, restored) = match std::fs::read(&ckpt) {
-        Ok(bytes) => {
-            let path = ckpt.display().to_string();
+    // The latest checkpoint: the highest step on disk (complete, as each is written
+    // atomically), whether or not its event was recorded before a crash.
+    let latest = store.checkpoints(job.id, record.checkpoint_step)?.pop();
+    let legacy = latest
+        .as_ref()
+        .is_some_and(|f| f.path == store.legacy_checkpoint_path(job.id));
+    let (made, restored) = match latest {
+        Some(file) => {
+            let bytes = std::fs::read(&file.path).map_err(|e| JobError::io(&file.path, e))?;
+            let path = file.path.display().to_string();
             let restore = move || -> Made {
                 algo::restore(&bytes).map_err(|source| JobError::Restore { path, source })
             };
             (prepare(job, builder, restore)?, true)
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+        None => {
             running(if record.started_ms.is_some() {
                 "restarted from the beginning (no checkpoint was written)".to_owned()
             } else {
@@ -241,23 +252,33 @@ fn run_job(
             let build = move || -> Made { Ok(algo::build(spec)?) };
             (prepare(job, builder, build)?, false)
         }
-        Err(e) => return Err(JobError::io(&ckpt, e)),
     };
     let Some(mut learner) = made else {
         let while_building = (" while its learner was being built", "the build");
         return Ok(cut_short(job, while_building, record.checkpoint_step));
     };
+    if legacy {
+        store.adopt_legacy_checkpoint(job.id, learner.total_steps())?;
+    }
     if restored {
         running(format!(
             "resumed from checkpoint at step {}",
             learner.total_steps()
         ))?;
     }
+    let keep = spec.retention();
     let mut seen = Recorded {
         episodes: record.episodes_done,
         eval_step: record.last_eval.as_ref().map_or(0, |e| e.total_steps),
         checkpoint_step: record.checkpoint_step,
+        best_eval: if keep.keeps_best() {
+            retention::best(&store.evaluations(job.id)?)
+        } else {
+            None
+        },
     };
+    let early_stop = spec.early_stop();
+    let mut patience = record.early_stop.clone();
     let mut best_score = record.best_score;
     job.live_steps.store(
         learner.total_steps().max(record.steps_done),
@@ -277,54 +298,89 @@ fn run_job(
         let t = learner.total_steps();
         // What the last unit made due. An evaluation an interrupt or a restart left undone
         // runs here, at the step it was due at, so the history matches an uninterrupted run.
+        let mut evaluation = None;
         if due(spec.eval_every_steps, seen.eval_step, t) {
             let seed = eval_seed(spec.seed, t);
             match learner.evaluate_interruptible(spec.eval_episodes(), seed, &job.interrupt) {
-                Ok(eval) => {
-                    seen.eval_step = t;
-                    if best_score.is_none_or(|b| eval.mean_return > b) {
-                        best_score = Some(eval.mean_return);
-                        job.set_policy(
-                            Which::Best,
-                            Arc::new(Snapshot {
-                                policy: learner.policy(),
-                                step: t,
-                            }),
-                        );
-                        best_dirty = true;
-                    }
-                    let score = best_score;
-                    let rec = eval.clone();
-                    job.emit(store, EventKind::Evaluation(eval), move |r| {
-                        r.last_eval = Some(rec);
-                        r.best_score = score;
-                    })?;
-                }
+                Ok(eval) => evaluation = Some(eval),
                 // The learner is untouched; the stop below checkpoints it.
                 Err(LearnError::Interrupted) => {}
                 Err(e) => return Err(e.into()),
             }
         }
-        if due(ckpt_every, seen.checkpoint_step, t) {
-            checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+        if let Some(eval) = &evaluation
+            && best_score.is_none_or(|b| eval.mean_return > b)
+        {
+            best_score = Some(eval.mean_return);
+            let best = Snapshot {
+                policy: learner.policy(),
+                step: t,
+            };
+            job.set_policy(Which::Best, Arc::new(best));
+            best_dirty = true;
+        }
+        // With retention, a new best evaluation is checkpointed, and before the evaluation is
+        // recorded: a crash between the two leaves the evaluation unrecorded, so the resumed
+        // run redoes it (the same one, from this checkpoint) and records it; never a best
+        // without its checkpoint.
+        let new_best = evaluation
+            .as_ref()
+            .is_some_and(|e| seen.best_eval.is_none_or(|b| e.mean_return > b.mean));
+        let written = if due(ckpt_every, seen.checkpoint_step, t) || (new_best && keep.keeps_best())
+        {
+            write_checkpoint(shared, job, &*learner, &seen, &mut best_dirty)?
+        } else {
+            None
+        };
+        if let Some(eval) = evaluation {
+            seen.eval_step = t;
+            if new_best && keep.keeps_best() {
+                seen.best_eval = Some(ScoredStep {
+                    step: t,
+                    mean: eval.mean_return,
+                });
+            }
+            if let Some(rule) = &early_stop {
+                patience.observe(rule, t, eval.mean_return);
+            }
+            let score = best_score;
+            let rec = eval.clone();
+            let counted = patience.clone();
+            job.emit(store, EventKind::Evaluation(eval), move |r| {
+                r.last_eval = Some(rec);
+                r.best_score = score;
+                r.early_stop = counted;
+            })?;
+        }
+        if let Some(written) = written {
+            record_checkpoint(shared, job, written, &mut seen, keep)?;
         }
         match job.stop_request() {
             StopRequest::None => {}
             StopRequest::User => {
-                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
                 return Ok(End::Stopped("stopped by request".to_owned()));
             }
             StopRequest::Shutdown => {
-                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
                 return Ok(End::Shutdown);
             }
             StopRequest::Pause => {
-                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
                 return Ok(End::Paused(format!("paused by request at step {t}")));
             }
         }
+        // Also when the evaluation that used up the patience was recorded before a restart
+        // and the learner resumed from an older checkpoint: it ends at that evaluation's step.
+        if let Some(reason) = early_stop
+            .as_ref()
+            .and_then(|rule| patience.exhausted(rule, t))
+        {
+            checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
+            return Ok(End::Succeeded(reason));
+        }
         if t >= spec.total_steps {
-            checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+            checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
             return Ok(End::Succeeded(format!(
                 "budget of {} steps spent",
                 spec.total_steps
@@ -366,7 +422,7 @@ fn run_job(
             // Also for an episode recorded before a restart: it may have been the solving
             // one, with the server killed before the job's end was recorded.
             if solved {
-                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty)?;
+                checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
                 let plural = if m.episode == 1 { "" } else { "s" };
                 return Ok(End::Succeeded(format!(
                     "solved in {} episode{plural}",
@@ -423,14 +479,22 @@ fn save_policies(shared: &Shared, job: &JobHandle, best_dirty: &mut bool) -> Res
     Ok(())
 }
 
-/// Writes the checkpoint and the served policies atomically, then records the event.
-fn checkpoint(
+/// A checkpoint on disk whose event is not recorded yet.
+struct Written {
+    step: u64,
+    episodes: u64,
+    bytes: u64,
+}
+
+/// Writes the served policies and the learner's checkpoint at its step, atomically; `None`
+/// when that checkpoint is already written and recorded (a stop right after a restore).
+fn write_checkpoint(
     shared: &Shared,
     job: &JobHandle,
     learner: &dyn Learner,
-    seen: &mut Recorded,
+    seen: &Recorded,
     best_dirty: &mut bool,
-) -> Result<(), JobError> {
+) -> Result<Option<Written>, JobError> {
     let store = &shared.store;
     let t = learner.total_steps();
     job.set_policy(
@@ -441,22 +505,68 @@ fn checkpoint(
         }),
     );
     save_policies(shared, job, best_dirty)?;
-    if t <= seen.checkpoint_step && checkpoint_path(store, job.id).exists() {
-        return Ok(());
+    let path = store.checkpoint_path(job.id, t);
+    if t <= seen.checkpoint_step && path.exists() {
+        return Ok(None);
     }
     let bytes = learner.save()?;
-    super::store::write_atomic(&checkpoint_path(store, job.id), &bytes)?;
-    seen.checkpoint_step = t;
-    let episodes = learner.episodes();
+    super::store::write_atomic(&path, &bytes)?;
+    Ok(Some(Written {
+        step: t,
+        episodes: learner.episodes(),
+        bytes: bytes.len() as u64,
+    }))
+}
+
+/// Records a written checkpoint's event, then deletes the checkpoints retention no longer
+/// keeps: only now, with the new one durable and recorded. A deletion that fails is reported
+/// and left to the next checkpoint's pruning; it costs space, not training.
+fn record_checkpoint(
+    shared: &Shared,
+    job: &JobHandle,
+    written: Written,
+    seen: &mut Recorded,
+    keep: Retention,
+) -> Result<(), JobError> {
+    let store = &shared.store;
+    let Written {
+        step,
+        episodes,
+        bytes,
+    } = written;
+    seen.checkpoint_step = step;
     job.emit(
         store,
         EventKind::Checkpoint {
-            total_steps: t,
+            total_steps: step,
             episodes,
-            bytes: bytes.len() as u64,
+            bytes,
         },
-        |r| r.checkpoint_step = t,
-    )
+        |r| r.checkpoint_step = step,
+    )?;
+    let best = seen.best_eval.map(|b| b.step);
+    if let Err(e) = retention::prune(store, job.id, keep, best) {
+        eprintln!(
+            "dojo: {}: cannot delete a checkpoint retention no longer keeps: {e}",
+            public_id(job.id)
+        );
+    }
+    Ok(())
+}
+
+/// Writes the checkpoint and the served policies atomically, then records the event.
+fn checkpoint(
+    shared: &Shared,
+    job: &JobHandle,
+    learner: &dyn Learner,
+    seen: &mut Recorded,
+    best_dirty: &mut bool,
+    keep: Retention,
+) -> Result<(), JobError> {
+    match write_checkpoint(shared, job, learner, seen, best_dirty)? {
+        Some(written) => record_checkpoint(shared, job, written, seen, keep),
+        None => Ok(()),
+    }
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::algo::{self, Algo, EvalMetrics, HyperParams, LearnError, LearnerSpec};
 use dojo_envs::{EnvError, Params, shorten};
 
-use super::{JobError, JobState};
+use super::{EarlyStop, EarlyStopState, JobError, JobState, Retention};
 
 /// Largest step budget a job may ask for.
 pub const MAX_TOTAL_STEPS: u64 = 10_000_000_000;
@@ -21,6 +21,9 @@ pub const DEFAULT_CHECKPOINT_EVERY: u64 = 10_000;
 pub const MAX_UPDATE_FLOPS: f64 = 64e9;
 /// Longest client `request_id`.
 pub const MAX_REQUEST_ID_LEN: usize = 128;
+/// Most checkpoints a spec may ask to keep (`keep_checkpoints`): bounds the files of a job and
+/// the length of its ListCheckpoints reply.
+pub const MAX_KEEP_CHECKPOINTS: u32 = 1000;
 
 /// A job as submitted: environment, algorithm, seed, budget and cadences.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -49,6 +52,22 @@ pub struct JobSpec {
     pub eval_episodes: u32,
     /// Checkpoint every this many steps (0: [`DEFAULT_CHECKPOINT_EVERY`]).
     pub checkpoint_every_steps: u64,
+    /// Early stopping: end SUCCEEDED after this many evaluations in a row without an
+    /// improvement of more than `min_delta` (0: off). Needs `eval_every_steps` > 0.
+    #[serde(default)]
+    pub patience: u32,
+    /// The improvement of the evaluation mean return that resets `patience`: an evaluation
+    /// improves when its mean exceeds the reference by more than this (0: any increase).
+    #[serde(default)]
+    pub min_delta: f64,
+    /// Evaluations at the start that never count against `patience` (they still set the
+    /// reference mean), as Stable-Baselines3's `min_evals`.
+    #[serde(default)]
+    pub patience_warmup_evals: u32,
+    /// Checkpoints kept: the latest this many plus the one of the best evaluation mean (0:
+    /// only the latest, as before retention existed).
+    #[serde(default)]
+    pub keep_checkpoints: u32,
 }
 
 impl JobSpec {
@@ -69,6 +88,66 @@ impl JobSpec {
             self.checkpoint_every_steps
         }
     }
+
+    /// The early-stopping rule, when `patience` is set.
+    pub fn early_stop(&self) -> Option<EarlyStop> {
+        (self.patience > 0).then_some(EarlyStop {
+            patience: self.patience,
+            min_delta: self.min_delta,
+            warmup_evals: self.patience_warmup_evals,
+        })
+    }
+
+    /// What checkpoints the job keeps.
+    pub fn retention(&self) -> Retention {
+        Retention {
+            keep: self.keep_checkpoints,
+        }
+    }
+}
+
+/// Checks the early-stopping and retention fields: patience needs evaluations to count, and
+/// `min_delta` and the warm-up mean nothing without it (a spec setting them alone is a
+/// mistake better reported than ignored).
+fn check_early_stop(spec: &JobSpec) -> Result<(), JobError> {
+    if spec.patience > 0 && spec.eval_every_steps == 0 {
+        return Err(JobError::invalid(
+            "spec.patience",
+            format!(
+                "patience {} counts evaluations, and this spec has none: set \
+                 spec.eval_every_steps > 0",
+                spec.patience
+            ),
+        ));
+    }
+    if !(spec.min_delta.is_finite() && spec.min_delta >= 0.0) {
+        return Err(JobError::invalid(
+            "spec.min_delta",
+            format!("{} is out of range; allowed: a number >= 0", spec.min_delta),
+        ));
+    }
+    if spec.patience == 0 && spec.min_delta > 0.0 {
+        return Err(JobError::invalid(
+            "spec.min_delta",
+            "has no effect without spec.patience > 0 (early stopping is off)",
+        ));
+    }
+    if spec.patience == 0 && spec.patience_warmup_evals > 0 {
+        return Err(JobError::invalid(
+            "spec.patience_warmup_evals",
+            "has no effect without spec.patience > 0 (early stopping is off)",
+        ));
+    }
+    if spec.keep_checkpoints > MAX_KEEP_CHECKPOINTS {
+        return Err(JobError::invalid(
+            "spec.keep_checkpoints",
+            format!(
+                "{} is out of range; allowed: 0 (only the latest) to {MAX_KEEP_CHECKPOINTS}",
+                spec.keep_checkpoints
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// A spec that passed validation, with what it resolves to.
@@ -171,6 +250,7 @@ pub fn validate(spec: &JobSpec) -> Result<Validated, JobError> {
             format!("allowed: 0 (default {DEFAULT_CHECKPOINT_EVERY}) to {MAX_TOTAL_STEPS}"),
         ));
     }
+    check_early_stop(spec)?;
     let learner = LearnerSpec {
         algo,
         env_id: spec.env_id.clone(),
@@ -293,6 +373,10 @@ pub struct JobRecord {
     /// The client's idempotency key of the StartJob that created the job.
     #[serde(default)]
     pub request_id: Option<String>,
+    /// Early stopping's count, updated with each evaluation in its transaction, so a restart
+    /// goes on counting where the recorded history ends.
+    #[serde(default)]
+    pub early_stop: EarlyStopState,
 }
 
 /// The public id of job `id`.
@@ -333,5 +417,101 @@ pub fn check_request_id(key: &str) -> Result<(), JobError> {
                 shorten(key)
             ),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pendulum() -> JobSpec {
+        JobSpec {
+            env_id: "Pendulum-v1".into(),
+            algo: "sac".into(),
+            total_steps: 1000,
+            ..JobSpec::default()
+        }
+    }
+
+    fn refused(spec: &JobSpec) -> String {
+        match validate(spec) {
+            Err(e @ JobError::InvalidArgument { .. }) => e.to_string(),
+            other => panic!("expected INVALID_ARGUMENT, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn patience_needs_evaluations_and_its_options_need_patience() {
+        let spec = JobSpec {
+            patience: 5,
+            ..pendulum()
+        };
+        let message = refused(&spec);
+        assert!(
+            message.starts_with("spec.patience: ") && message.contains("spec.eval_every_steps"),
+            "{message}"
+        );
+        let spec = JobSpec {
+            eval_every_steps: 500,
+            ..spec
+        };
+        assert!(validate(&spec).is_ok());
+        for min_delta in [-1.0, f64::NAN, f64::INFINITY] {
+            let message = refused(&JobSpec {
+                min_delta,
+                ..spec.clone()
+            });
+            assert!(message.starts_with("spec.min_delta: "), "{message}");
+        }
+        let off = JobSpec {
+            patience: 0,
+            ..spec.clone()
+        };
+        for (spec, field) in [
+            (
+                JobSpec {
+                    min_delta: 1.0,
+                    ..off.clone()
+                },
+                "spec.min_delta",
+            ),
+            (
+                JobSpec {
+                    patience_warmup_evals: 3,
+                    ..off.clone()
+                },
+                "spec.patience_warmup_evals",
+            ),
+            (
+                JobSpec {
+                    keep_checkpoints: MAX_KEEP_CHECKPOINTS + 1,
+                    ..off.clone()
+                },
+                "spec.keep_checkpoints",
+            ),
+        ] {
+            let message = refused(&spec);
+            assert!(message.starts_with(&format!("{field}: ")), "{message}");
+        }
+    }
+
+    /// A record stored by a dojo before early stopping and retention reads with them off.
+    #[test]
+    fn a_record_from_before_patience_and_retention_reads_with_both_off() {
+        let spec = serde_json::json!({
+            "name": "", "labels": {}, "env_id": "Pendulum-v1", "env_params": {}, "algo": "sac",
+            "hyperparams": {}, "seed": 1, "total_steps": 1000, "stop_score": null,
+            "eval_every_steps": 0, "eval_episodes": 0, "checkpoint_every_steps": 0
+        });
+        let spec: JobSpec = serde_json::from_value(spec).expect("an older spec");
+        assert_eq!((spec.early_stop(), spec.retention().keep), (None, 0));
+        let record = serde_json::json!({
+            "id": 1, "spec": spec, "state": "RUNNING", "reason": "", "config": null,
+            "memory_bytes": 0, "created_ms": 0, "started_ms": null, "ended_ms": null,
+            "steps_done": 0, "episodes_done": 0, "mean_100": null, "best_return": null,
+            "last_eval": null, "checkpoint_step": 0, "best_score": null
+        });
+        let record: JobRecord = serde_json::from_value(record).expect("an older record");
+        assert_eq!(record.early_stop, EarlyStopState::default());
     }
 }

@@ -1,6 +1,11 @@
 //! The SQLite store: jobs and their event history, plus checkpoint and policy files written
 //! atomically.
 //!
+//! A job's checkpoints are `jobs/<id>/checkpoints/step-<step, 12 digits>.safetensors`: the
+//! step is in the name, so one is found by step without reading any file, the latest is the
+//! highest, and `ls` sorts them. (Before retention a job had one, `jobs/<id>/checkpoint.safetensors`,
+//! rewritten in place: it is still read, and moved under its step when its job next runs.)
+//!
 //! One `events` table holds every job's history in its own sequence (`job_id`, `seq`), so a
 //! stream reads history in one ordered range scan; the `episodes` and `evaluations` views give
 //! the same rows as columns for people inspecting the database with `sqlite3`. The database
@@ -14,7 +19,7 @@ use std::sync::Mutex;
 
 use rusqlite::{Connection, OptionalExtension, params};
 
-use super::{Event, EventKind, JobError, JobRecord, JobState};
+use super::{Event, EventKind, JobError, JobRecord, JobState, ScoredStep};
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS jobs (
@@ -143,6 +148,77 @@ impl Store {
         self.dir.join("jobs").join(id.to_string())
     }
 
+    /// The directory of job `id`'s checkpoints.
+    pub fn checkpoint_dir(&self, id: u64) -> PathBuf {
+        self.job_dir(id).join(CHECKPOINT_DIR)
+    }
+
+    /// Where job `id`'s checkpoint of step `step` is (or would be) written.
+    pub fn checkpoint_path(&self, id: u64, step: u64) -> PathBuf {
+        self.checkpoint_dir(id).join(checkpoint_name(step))
+    }
+
+    /// Where a dojo before checkpoint retention kept job `id`'s one checkpoint.
+    pub fn legacy_checkpoint_path(&self, id: u64) -> PathBuf {
+        self.job_dir(id).join(LEGACY_CHECKPOINT)
+    }
+
+    /// Job `id`'s checkpoint files, oldest first. A checkpoint of an older dojo
+    /// ([`Store::legacy_checkpoint_path`]) is listed at `legacy_step` (the job's recorded
+    /// checkpoint step) when the job has no other; temporary files and names that are not a
+    /// checkpoint's are left out.
+    pub fn checkpoints(&self, id: u64, legacy_step: u64) -> Result<Vec<CheckpointFile>, JobError> {
+        let dir = self.checkpoint_dir(id);
+        let mut files = Vec::new();
+        match fs::read_dir(&dir) {
+            Ok(entries) => {
+                for entry in entries {
+                    let entry = entry.map_err(|e| JobError::io(&dir, e))?;
+                    let name = entry.file_name();
+                    let Some(step) = name.to_str().and_then(parse_checkpoint_name) else {
+                        continue;
+                    };
+                    let path = entry.path();
+                    // Removed meanwhile (by retention): not a checkpoint any more.
+                    if let Some(file) = CheckpointFile::at(path, step)? {
+                        files.push(file);
+                    }
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(JobError::io(&dir, e)),
+        }
+        if files.is_empty()
+            && let Some(file) = CheckpointFile::at(self.legacy_checkpoint_path(id), legacy_step)?
+        {
+            files.push(file);
+        }
+        files.sort_by_key(|f| f.step);
+        Ok(files)
+    }
+
+    /// Moves job `id`'s checkpoint of an older dojo to its place under `step` (the step the
+    /// learner restored from it is at), so it is listed, kept and pruned as any other. A
+    /// rename within the job's directory, then an fsync of both directories.
+    pub fn adopt_legacy_checkpoint(&self, id: u64, step: u64) -> Result<(), JobError> {
+        let from = self.legacy_checkpoint_path(id);
+        let dir = self.checkpoint_dir(id);
+        fs::create_dir_all(&dir).map_err(|e| JobError::io(&dir, e))?;
+        let to = self.checkpoint_path(id, step);
+        fs::rename(&from, &to).map_err(|e| JobError::io(&from, e))?;
+        sync_dir(&dir)?;
+        sync_dir(&self.job_dir(id))
+    }
+
+    /// Deletes job `id`'s checkpoint of `file` (already gone counts as done).
+    pub fn remove_checkpoint(&self, file: &CheckpointFile) -> Result<(), JobError> {
+        match fs::remove_file(&file.path) {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(JobError::io(&file.path, e)),
+        }
+    }
+
     fn writer(&self) -> std::sync::MutexGuard<'_, Connection> {
         // A panic while holding the lock leaves the connection usable: SQLite rolls back.
         self.writer.lock().unwrap_or_else(|p| p.into_inner())
@@ -251,6 +327,23 @@ impl Store {
         })
     }
 
+    /// Job `id`'s recorded evaluations (step and mean return), in the order they ran.
+    pub fn evaluations(&self, id: u64) -> Result<Vec<ScoredStep>, JobError> {
+        self.with_reader(|conn| {
+            let mut stmt = conn.prepare_cached(
+                "SELECT json_extract(data, '$.total_steps'), json_extract(data, '$.mean_return')
+                 FROM events WHERE job_id = ?1 AND kind = 'evaluation' ORDER BY seq",
+            )?;
+            let rows = stmt.query_map([id as i64], |r| {
+                Ok(ScoredStep {
+                    step: r.get::<_, i64>(0)? as u64,
+                    mean: r.get::<_, f64>(1)?,
+                })
+            })?;
+            Ok(rows.collect::<Result<_, _>>()?)
+        })
+    }
+
     /// The state stored for job `id` (for tests and tools).
     pub fn stored_state(&self, id: u64) -> Result<Option<JobState>, JobError> {
         self.with_reader(|conn| {
@@ -291,6 +384,62 @@ fn insert_event(conn: &Connection, id: u64, event: &Event) -> Result<(), JobErro
     Ok(())
 }
 
+/// The subdirectory of a job's directory holding its checkpoints.
+const CHECKPOINT_DIR: &str = "checkpoints";
+/// The one checkpoint file of a job written by a dojo before checkpoint retention.
+const LEGACY_CHECKPOINT: &str = "checkpoint.safetensors";
+
+/// The file name of the checkpoint of step `step`: zero-padded to 12 digits (budgets reach
+/// 10^10 steps), so names sort by step.
+fn checkpoint_name(step: u64) -> String {
+    format!("step-{step:012}.safetensors")
+}
+
+/// The step of a checkpoint file name, if it is one ([`checkpoint_name`]).
+fn parse_checkpoint_name(name: &str) -> Option<u64> {
+    let digits = name.strip_prefix("step-")?.strip_suffix(".safetensors")?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
+/// A checkpoint file of a job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckpointFile {
+    /// The environment step it holds.
+    pub step: u64,
+    /// Where it is.
+    pub path: PathBuf,
+    /// Its size.
+    pub bytes: u64,
+    /// When it was written (its modification time; 0 where the filesystem has none), ms
+    /// since the Unix epoch.
+    pub written_ms: i64,
+}
+
+impl CheckpointFile {
+    /// The file at `path` holding step `step`, or `None` when there is none.
+    fn at(path: PathBuf, step: u64) -> Result<Option<CheckpointFile>, JobError> {
+        let meta = match fs::metadata(&path) {
+            Ok(meta) => meta,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(JobError::io(&path, e)),
+        };
+        let written_ms = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_millis() as i64);
+        Ok(Some(CheckpointFile {
+            step,
+            path,
+            bytes: meta.len(),
+            written_ms,
+        }))
+    }
+}
+
 /// Removes the temporary files [`write_atomic`] leaves in `dir` when the process dies during a
 /// write: they are never read, and on a full disk their space is what others need.
 pub fn remove_leftovers(dir: &Path) {
@@ -327,8 +476,62 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
         let _ = fs::remove_file(&tmp);
         return Err(JobError::io(path, e));
     }
+    sync_dir(dir)
+}
+
+/// Makes the entries of `dir` (a rename, a new file) durable.
+fn sync_dir(dir: &Path) -> Result<(), JobError> {
     fs::File::open(dir)
         .and_then(|d| d.sync_all())
-        .map_err(|e| JobError::io(dir, e))?;
-    Ok(())
+        .map_err(|e| JobError::io(dir, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoint_names_hold_their_step_and_sort_by_it() {
+        assert_eq!(checkpoint_name(4000), "step-000000004000.safetensors");
+        for step in [0, 1, 4000, 10_000_000_000, u64::MAX] {
+            assert_eq!(parse_checkpoint_name(&checkpoint_name(step)), Some(step));
+        }
+        assert!(checkpoint_name(999) < checkpoint_name(1000));
+        for other in [
+            "step-000000004000.tmp",
+            "step-.safetensors",
+            "step-+4.safetensors",
+            "checkpoint.safetensors",
+            "best.policy",
+        ] {
+            assert_eq!(parse_checkpoint_name(other), None, "{other}");
+        }
+    }
+
+    #[test]
+    fn a_job_lists_its_checkpoints_by_step_and_an_older_dojos_file_when_it_has_no_other() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        assert_eq!(store.checkpoints(1, 0).expect("none"), []);
+        write_atomic(&store.legacy_checkpoint_path(1), b"old").expect("legacy");
+        let legacy = store.checkpoints(1, 300).expect("legacy");
+        assert_eq!((legacy.len(), legacy[0].step, legacy[0].bytes), (1, 300, 3));
+        store.adopt_legacy_checkpoint(1, 300).expect("adopt");
+        assert!(!store.legacy_checkpoint_path(1).exists());
+        for step in [1000, 200] {
+            write_atomic(&store.checkpoint_path(1, step), b"state").expect("write");
+        }
+        fs::write(store.checkpoint_dir(1).join("step-000000009000.tmp"), b"torn").expect("tmp");
+        let steps: Vec<u64> = store
+            .checkpoints(1, 0)
+            .expect("list")
+            .iter()
+            .map(|f| f.step)
+            .collect();
+        assert_eq!(steps, [200, 300, 1000]);
+        let files = store.checkpoints(1, 0).expect("list");
+        store.remove_checkpoint(&files[0]).expect("remove");
+        store.remove_checkpoint(&files[0]).expect("removing twice is done");
+        assert_eq!(store.checkpoints(1, 0).expect("list").len(), 2);
+    }
 }

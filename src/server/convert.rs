@@ -150,6 +150,10 @@ pub fn spec_from_proto(spec: Option<pb::JobSpec>) -> Result<job::JobSpec, JobErr
         eval_every_steps: spec.eval_every_steps,
         eval_episodes: spec.eval_episodes,
         checkpoint_every_steps: spec.checkpoint_every_steps,
+        patience: spec.patience,
+        min_delta: spec.min_delta,
+        patience_warmup_evals: spec.patience_warmup_evals,
+        keep_checkpoints: spec.keep_checkpoints,
     })
 }
 
@@ -185,6 +189,10 @@ pub fn spec_to_proto(spec: &job::JobSpec) -> pb::JobSpec {
         eval_every_steps: spec.eval_every_steps,
         eval_episodes: spec.eval_episodes,
         checkpoint_every_steps: spec.checkpoint_every_steps,
+        patience: spec.patience,
+        min_delta: spec.min_delta,
+        patience_warmup_evals: spec.patience_warmup_evals,
+        keep_checkpoints: spec.keep_checkpoints,
     }
 }
 
@@ -279,6 +287,28 @@ pub fn job(r: &JobRecord) -> pb::Job {
         created_at: Some(timestamp(r.created_ms)),
         started_at: r.started_ms.map(timestamp),
         ended_at: r.ended_ms.map(timestamp),
+        early_stop: (r.spec.patience > 0).then(|| early_stop(&r.early_stop)),
+    }
+}
+
+fn early_stop(s: &job::EarlyStopState) -> pb::EarlyStopProgress {
+    pb::EarlyStopProgress {
+        evaluations: s.evaluations,
+        without_improvement: s.without_improvement,
+        reference_mean_return: s.reference.map(|r| r.mean),
+        reference_step: s.reference.map_or(0, |r| r.step),
+    }
+}
+
+/// The proto checkpoint of a kept one.
+pub fn checkpoint(c: &job::CheckpointInfo) -> pb::Checkpoint {
+    pb::Checkpoint {
+        total_steps: c.step,
+        time: (c.written_ms != 0).then(|| timestamp(c.written_ms)),
+        latest: c.latest,
+        best: c.best,
+        eval_mean_return: c.eval_mean,
+        bytes: c.bytes,
     }
 }
 

@@ -157,6 +157,18 @@ impl DojoService for Api {
         Ok(Response::new(convert::job(&record)))
     }
 
+    async fn list_checkpoints(
+        &self,
+        request: Request<pb::ListCheckpointsRequest>,
+    ) -> Result<Response<pb::ListCheckpointsResponse>, Status> {
+        let id = job::parse_id(&request.into_inner().job_id, "job_id").map_err(status)?;
+        let manager = self.manager.clone();
+        let kept = blocking(move || manager.checkpoints(id)).await?;
+        Ok(Response::new(pb::ListCheckpointsResponse {
+            checkpoints: kept.iter().map(convert::checkpoint).collect(),
+        }))
+    }
+
     type StreamMetricsStream = EventStream;
 
     async fn stream_metrics(
