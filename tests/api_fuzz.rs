@@ -138,6 +138,7 @@ enum Rpc {
     StopJob,
     PauseJob,
     ResumeJob,
+    ListCheckpoints,
     StreamMetrics,
     Act,
     ExportPolicy,
@@ -147,13 +148,14 @@ enum Rpc {
 }
 
 impl Rpc {
-    const ALL: [Rpc; 12] = [
+    const ALL: [Rpc; 13] = [
         Rpc::StartJob,
         Rpc::GetJob,
         Rpc::ListJobs,
         Rpc::StopJob,
         Rpc::PauseJob,
         Rpc::ResumeJob,
+        Rpc::ListCheckpoints,
         Rpc::StreamMetrics,
         Rpc::Act,
         Rpc::ExportPolicy,
@@ -170,6 +172,7 @@ impl Rpc {
             Rpc::StopJob => "/dojo.v1.DojoService/StopJob",
             Rpc::PauseJob => "/dojo.v1.DojoService/PauseJob",
             Rpc::ResumeJob => "/dojo.v1.DojoService/ResumeJob",
+            Rpc::ListCheckpoints => "/dojo.v1.DojoService/ListCheckpoints",
             Rpc::StreamMetrics => "/dojo.v1.DojoService/StreamMetrics",
             Rpc::Act => "/dojo.v1.DojoService/Act",
             Rpc::ExportPolicy => "/dojo.v1.DojoService/ExportPolicy",
@@ -188,6 +191,7 @@ impl Rpc {
             Rpc::StopJob => "dojo.v1.StopJobRequest",
             Rpc::PauseJob => "dojo.v1.PauseJobRequest",
             Rpc::ResumeJob => "dojo.v1.ResumeJobRequest",
+            Rpc::ListCheckpoints => "dojo.v1.ListCheckpointsRequest",
             Rpc::StreamMetrics => "dojo.v1.StreamMetricsRequest",
             Rpc::Act => "dojo.v1.ActRequest",
             Rpc::ExportPolicy => "dojo.v1.ExportPolicyRequest",
@@ -211,6 +215,7 @@ enum Call {
     Stop(pb::StopJobRequest),
     Pause(pb::PauseJobRequest),
     Resume(pb::ResumeJobRequest),
+    Checkpoints(pb::ListCheckpointsRequest),
     Stream(pb::StreamMetricsRequest),
     Act(pb::ActRequest),
     Export(pb::ExportPolicyRequest),
@@ -239,6 +244,7 @@ impl Call {
             Call::Stop(_) => Rpc::StopJob,
             Call::Pause(_) => Rpc::PauseJob,
             Call::Resume(_) => Rpc::ResumeJob,
+            Call::Checkpoints(_) => Rpc::ListCheckpoints,
             Call::Stream(_) => Rpc::StreamMetrics,
             Call::Act(_) => Rpc::Act,
             Call::Export(_) => Rpc::ExportPolicy,
@@ -257,6 +263,7 @@ impl Call {
             Call::Stop(r) => r.encode_to_vec(),
             Call::Pause(r) => r.encode_to_vec(),
             Call::Resume(r) => r.encode_to_vec(),
+            Call::Checkpoints(r) => r.encode_to_vec(),
             Call::Stream(r) => r.encode_to_vec(),
             Call::Act(r) => r.encode_to_vec(),
             Call::Export(r) => r.encode_to_vec(),
@@ -363,6 +370,7 @@ fn decode(rpc: Rpc, body: &[u8]) -> Result<Call, prost::DecodeError> {
         Rpc::StopJob => Call::Stop(pb::StopJobRequest::decode(body)?),
         Rpc::PauseJob => Call::Pause(pb::PauseJobRequest::decode(body)?),
         Rpc::ResumeJob => Call::Resume(pb::ResumeJobRequest::decode(body)?),
+        Rpc::ListCheckpoints => Call::Checkpoints(pb::ListCheckpointsRequest::decode(body)?),
         Rpc::StreamMetrics => Call::Stream(pb::StreamMetricsRequest::decode(body)?),
         Rpc::Act => Call::Act(pb::ActRequest::decode(body)?),
         Rpc::ExportPolicy => Call::Export(pb::ExportPolicyRequest::decode(body)?),
@@ -1033,6 +1041,21 @@ fn request_id() -> BoxedStrategy<String> {
 /// A spec's generated scalars: seed, total_steps, stop_score, eval_every_steps, eval_episodes
 /// and checkpoint_every_steps.
 type Scalars = (u64, u64, Option<f64>, u64, u32, u64);
+/// A spec's early stopping and retention: patience, min_delta, patience_warmup_evals and
+/// keep_checkpoints.
+type Stopping = (u32, f64, u32, u32);
+
+/// Early stopping and retention a valid spec may ask for: patience (with its options) only
+/// where the spec evaluates, which `assemble_valid` sees to.
+fn valid_stopping() -> BoxedStrategy<Stopping> {
+    (
+        prop_oneof![3 => Just(0u32), 1 => 1u32..=5],
+        prop_oneof![2 => Just(0.0), 1 => 0.0..50.0f64, 1 => Just(1e9)],
+        prop_oneof![3 => Just(0u32), 1 => 1u32..=3],
+        prop_oneof![3 => Just(0u32), 1 => 1u32..=4, 1 => Just(1000u32)],
+    )
+        .boxed()
+}
 
 /// A JobSpec from generated parts.
 fn assemble(
@@ -1043,9 +1066,11 @@ fn assemble(
     algo: String,
     hyperparams: impl IntoIterator<Item = (String, Value)>,
     scalars: Scalars,
+    stopping: Stopping,
 ) -> pb::JobSpec {
     let (seed, total_steps, stop_score, eval_every_steps, eval_episodes, checkpoint_every_steps) =
         scalars;
+    let (patience, min_delta, patience_warmup_evals, keep_checkpoints) = stopping;
     pb::JobSpec {
         name,
         labels: labels.into_iter().collect(),
@@ -1059,6 +1084,10 @@ fn assemble(
         eval_every_steps,
         eval_episodes,
         checkpoint_every_steps,
+        patience,
+        min_delta,
+        patience_warmup_evals,
+        keep_checkpoints,
     }
 }
 
@@ -1088,11 +1117,30 @@ fn valid_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
                 prop_oneof![4 => Just(0u32), 2 => 1u32..=10, 1 => Just(1000u32)],
                 prop_oneof![4 => Just(0u64), 1 => 1u64..=5000, 1 => Just(1u64)],
             );
-            (Just(env.id.clone()), head, tail).prop_map(|(env_id, head, tail)| {
-                let (name, labels, algo, mut hyperparams, extra, env_params) = head;
-                hyperparams.extend(extra);
-                assemble(name, labels, env_id, env_params, algo, hyperparams, tail)
-            })
+            (Just(env.id.clone()), head, tail, valid_stopping()).prop_map(
+                |(env_id, head, tail, stopping)| {
+                    let (name, labels, algo, mut hyperparams, extra, env_params) = head;
+                    hyperparams.extend(extra);
+                    // Patience counts evaluations; its options mean nothing without it.
+                    let evaluates = tail.3 > 0;
+                    let (patience, min_delta, warmup, keep) = stopping;
+                    let stopping = if evaluates && patience > 0 {
+                        (patience, min_delta, warmup, keep)
+                    } else {
+                        (0, 0.0, 0, keep)
+                    };
+                    assemble(
+                        name,
+                        labels,
+                        env_id,
+                        env_params,
+                        algo,
+                        hyperparams,
+                        tail,
+                        stopping,
+                    )
+                },
+            )
         })
         .boxed()
 }
@@ -1111,6 +1159,14 @@ enum Mutation {
     EvalEpisodes(u32),
     EvalEvery(u64),
     CheckpointEvery(u64),
+    /// Patience without an evaluation cadence.
+    PatienceAlone(u32),
+    /// A min_delta below 0 or not finite (with patience and evaluations), or any above 0
+    /// without patience.
+    MinDelta(f64, bool),
+    /// A warm-up without patience.
+    WarmupAlone(u32),
+    KeepCheckpoints(u32),
     /// A hyperparameter of the spec's algorithm, with a value at or past its edges, or any.
     KnownHyper(String, Value),
     /// Any name with any value.
@@ -1213,6 +1269,23 @@ fn mutation(cat: &Catalog, spec: &pb::JobSpec) -> BoxedStrategy<Mutation> {
         1 => prop_oneof![Just(10_000_000_001u64), Just(u64::MAX)].prop_map(Mutation::EvalEvery),
         1 => prop_oneof![Just(10_000_000_001u64), Just(u64::MAX)]
             .prop_map(Mutation::CheckpointEvery),
+        1 => prop_oneof![
+            (1u32..=10).prop_map(Mutation::PatienceAlone),
+            (
+                prop_oneof![
+                    Just(-1.0),
+                    Just(-1e-300),
+                    Just(f64::NAN),
+                    Just(f64::INFINITY),
+                    Just(f64::NEG_INFINITY),
+                ],
+                Just(true)
+            )
+                .prop_map(|(d, with)| Mutation::MinDelta(d, with)),
+            (1e-9..1e9f64, Just(false)).prop_map(|(d, with)| Mutation::MinDelta(d, with)),
+            (1u32..=u32::MAX).prop_map(Mutation::WarmupAlone),
+            prop_oneof![Just(1001u32), 1001u32..=u32::MAX].prop_map(Mutation::KeepCheckpoints),
+        ],
         5 => known_hyper,
         2 => (fake_name, any_value()).prop_map(|(n, v)| Mutation::Hyper(n, v)),
         2 => known_param,
@@ -1260,6 +1333,24 @@ fn apply(mut spec: pb::JobSpec, m: Mutation) -> Option<pb::JobSpec> {
         Mutation::EvalEpisodes(n) => spec.eval_episodes = n,
         Mutation::EvalEvery(n) => spec.eval_every_steps = n,
         Mutation::CheckpointEvery(n) => spec.checkpoint_every_steps = n,
+        Mutation::PatienceAlone(n) => {
+            spec.patience = n;
+            spec.eval_every_steps = 0;
+        }
+        Mutation::MinDelta(d, with_patience) => {
+            spec.min_delta = d;
+            if with_patience {
+                spec.patience = spec.patience.max(1);
+                spec.eval_every_steps = spec.eval_every_steps.max(500);
+            } else {
+                (spec.patience, spec.patience_warmup_evals) = (0, 0);
+            }
+        }
+        Mutation::WarmupAlone(n) => {
+            spec.patience_warmup_evals = n;
+            (spec.patience, spec.min_delta) = (0, 0.0);
+        }
+        Mutation::KeepCheckpoints(n) => spec.keep_checkpoints = n,
         Mutation::KnownHyper(n, v) | Mutation::Hyper(n, v) => {
             spec.hyperparams.insert(n, v);
         }
@@ -1319,10 +1410,25 @@ fn chaos_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
         prop_oneof![3 => 0u32..=10, 1 => any::<u32>()],
         u64s(),
     );
-    (head, tail)
-        .prop_map(|(head, tail)| {
+    let stopping = (
+        prop_oneof![2 => Just(0u32), 1 => 0u32..=10, 1 => any::<u32>()],
+        prop_oneof![2 => Just(0.0), 1 => any_number()],
+        prop_oneof![2 => Just(0u32), 1 => any::<u32>()],
+        prop_oneof![2 => Just(0u32), 1 => 0u32..=1001, 1 => any::<u32>()],
+    );
+    (head, tail, stopping)
+        .prop_map(|(head, tail, stopping)| {
             let (name, labels, env_id, env_params, algo, hyperparams) = head;
-            assemble(name, labels, env_id, env_params, algo, hyperparams, tail)
+            assemble(
+                name,
+                labels,
+                env_id,
+                env_params,
+                algo,
+                hyperparams,
+                tail,
+                stopping,
+            )
         })
         .boxed()
 }
@@ -1491,6 +1597,8 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
         });
     let export = (job_id(), policy_choice())
         .prop_map(|(job_id, policy)| Call::Export(pb::ExportPolicyRequest { job_id, policy }));
+    let checkpoints =
+        job_id().prop_map(|job_id| Call::Checkpoints(pb::ListCheckpointsRequest { job_id }));
     let listing = prop_oneof![
         Just(Call::ListEnvironments),
         Just(Call::ListAlgorithms),
@@ -1513,6 +1621,7 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
         5 => stream,
         10 => act,
         4 => export,
+        4 => checkpoints,
         3 => listing,
     ]
     .boxed()
@@ -1836,6 +1945,21 @@ impl Catalog {
         if spec.checkpoint_every_steps > 10_000_000_000 {
             f.wrong.push("spec.checkpoint_every_steps".into());
         }
+        // Early stopping counts evaluations; min_delta is a number >= 0; min_delta and the
+        // warm-up only with patience; at most 1000 checkpoints kept.
+        if spec.patience > 0 && spec.eval_every_steps == 0 {
+            f.wrong.push("spec.patience".into());
+        }
+        let delta_ok = spec.min_delta.is_finite() && spec.min_delta >= 0.0;
+        if !delta_ok || (spec.patience == 0 && spec.min_delta > 0.0) {
+            f.wrong.push("spec.min_delta".into());
+        }
+        if spec.patience == 0 && spec.patience_warmup_evals > 0 {
+            f.wrong.push("spec.patience_warmup_evals".into());
+        }
+        if spec.keep_checkpoints > 1000 {
+            f.wrong.push("spec.keep_checkpoints".into());
+        }
         for (k, v) in &spec.env_params {
             let path = format!("spec.env_params.{}", quote(k));
             let representable =
@@ -2114,6 +2238,8 @@ struct Stats {
     raw_decoding: u64,
     raw_malformed: u64,
     stream_events: u64,
+    /// Checkpoints listed by OK ListCheckpoints replies.
+    checkpoints_listed: u64,
 }
 
 struct Ctx {
@@ -2175,6 +2301,7 @@ fn long_strings(call: &Call) -> Vec<String> {
         Call::Stop(r) => out.push(r.job_id.clone()),
         Call::Pause(r) => out.push(r.job_id.clone()),
         Call::Resume(r) => out.push(r.job_id.clone()),
+        Call::Checkpoints(r) => out.push(r.job_id.clone()),
         Call::Stream(r) => out.push(r.job_id.clone()),
         Call::Act(r) => out.push(r.job_id.clone()),
         Call::Export(r) => out.push(r.job_id.clone()),
@@ -2546,6 +2673,9 @@ impl Ctx {
             Call::Stream(r) => {
                 id_rules(&mut a, &r.job_id);
             }
+            Call::Checkpoints(r) => {
+                id_rules(&mut a, &r.job_id);
+            }
             Call::Act(r) => {
                 let e = id_rules(&mut a, &r.job_id);
                 policy_rules(&mut a, r.policy);
@@ -2751,6 +2881,12 @@ impl Ctx {
                 if let IdForm::Canonical(n) = id_form(&r.job_id) {
                     self.mark(n, |j| j.has_policy = true);
                 }
+            }
+            Call::Checkpoints(_) => {
+                let reply = pb::ListCheckpointsResponse::decode(unary(got)?.as_slice())
+                    .map_err(|e| format!("reply does not decode: {e}"))?;
+                check_checkpoints(&reply)?;
+                lock(&self.stats).checkpoints_listed += reply.checkpoints.len() as u64;
             }
             Call::ListEnvironments | Call::ListAlgorithms => {
                 let first = if matches!(view, Call::ListEnvironments) {
@@ -3018,6 +3154,7 @@ fn target_id(call: &Call) -> Option<u64> {
         Call::Stream(r) => &r.job_id,
         Call::Act(r) => &r.job_id,
         Call::Export(r) => &r.job_id,
+        Call::Checkpoints(r) => &r.job_id,
         _ => return None,
     };
     canonical(id)
@@ -3160,6 +3297,36 @@ fn check_paused(job: &pb::Job) -> Result<(), String> {
             "{} is {:?} with steps_done {} and checkpoint_step {}",
             job.job_id, job.reason, job.steps_done, job.checkpoint_step
         ));
+    }
+    Ok(())
+}
+
+/// A ListCheckpoints reply: ascending steps, the last one (only) latest, at most one best,
+/// every file with a size and a time, evaluation means finite.
+fn check_checkpoints(reply: &pb::ListCheckpointsResponse) -> Result<(), String> {
+    let kept = &reply.checkpoints;
+    let wrong = |what: &str| Err(format!("{what}: {kept:?}"));
+    if kept
+        .windows(2)
+        .any(|w| w[0].total_steps >= w[1].total_steps)
+    {
+        return wrong("steps not ascending");
+    }
+    let latest: Vec<usize> = (0..kept.len()).filter(|&i| kept[i].latest).collect();
+    if !kept.is_empty() && latest != [kept.len() - 1] {
+        return wrong("not exactly the last one latest");
+    }
+    if kept.iter().filter(|c| c.best).count() > 1 {
+        return wrong("two best");
+    }
+    if kept.iter().any(|c| c.bytes == 0 || c.time.is_none()) {
+        return wrong("a checkpoint without size or time");
+    }
+    if kept
+        .iter()
+        .any(|c| c.eval_mean_return.is_some_and(|m| !m.is_finite()))
+    {
+        return wrong("a non-finite evaluation mean");
     }
     Ok(())
 }
@@ -3509,6 +3676,11 @@ fn fuzz(requests: u32) {
         ),
         ("resumes from PAUSED", s.resumes_of_paused, requests / 200),
         ("stops from PAUSED", s.stops_of_paused, requests / 500),
+        (
+            "checkpoints listed by ListCheckpoints",
+            s.checkpoints_listed,
+            requests / 500,
+        ),
     ] {
         assert!(n >= u64::from(least), "only {n} {what}");
     }
@@ -3617,14 +3789,16 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
     let _ = writeln!(
         out,
         "jobs accepted {} (highest id {}), stops of started jobs {}; raw bodies decoding {} / \
-         malformed {}; stream events read {}; ExportPolicy replies past 4 MiB {}",
+         malformed {}; stream events read {}; ExportPolicy replies past 4 MiB {}; checkpoints \
+         listed {}",
         s.accepted,
         ctx.created_max.load(Ordering::SeqCst),
         s.stops_of_running,
         s.raw_decoding,
         s.raw_malformed,
         s.stream_events,
-        s.oversized_exports
+        s.oversized_exports,
+        s.checkpoints_listed
     );
     let _ = writeln!(
         out,

@@ -185,7 +185,14 @@ async fn a_stopped_job_is_stopped_within_a_second_with_a_checkpoint_and_still_ac
     assert!(took < Duration::from_secs(1), "stopping took {took:?}");
     assert_eq!(job.reason, "stopped by request");
     assert!(job.checkpoint_step >= 600, "{job:?}");
-    assert!(dir.path().join("jobs/1/checkpoint.safetensors").exists());
+    assert_eq!(
+        checkpoint_files(dir.path(), 1)
+            .iter()
+            .map(|(step, _)| *step)
+            .collect::<Vec<_>>(),
+        [job.checkpoint_step],
+        "the latest checkpoint only, by default"
+    );
     let events = stream_all(&mut client, &id, 0).await;
     let n = events.len();
     assert!(
@@ -296,7 +303,7 @@ async fn after_sigkill_a_restart_resumes_from_the_checkpoint_without_gap_or_dupl
     })
     .await;
     server.kill9();
-    std::fs::write(dir.path().join("jobs/2/checkpoint.safetensors"), b"garbage").unwrap();
+    std::fs::write(latest_checkpoint(dir.path(), 2), b"garbage").unwrap();
 
     let server = Server::start(dir.path(), &[]);
     let mut client = server.client().await;

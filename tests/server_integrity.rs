@@ -53,14 +53,19 @@ async fn a_corrupted_checkpoint_fails_its_job_and_the_other_job_resumes() {
     tokio::task::spawn_blocking(move || server.terminate())
         .await
         .unwrap();
-    let ckpt = dir.path().join("jobs/1/checkpoint.safetensors");
+    let ckpt = latest_checkpoint(dir.path(), 1);
     flip_bits(&ckpt, |b| tensor_data(b, 0));
+    let name = ckpt
+        .strip_prefix(dir.path())
+        .expect("in the data directory")
+        .display()
+        .to_string();
 
     let server = Server::start(dir.path(), &["--max-jobs", "2"]);
     let mut client = server.client().await;
     let failed = wait_for(&mut client, &doomed, Duration::from_secs(60), ended).await;
     assert_eq!(failed.state, pb::JobState::Failed as i32, "{failed:?}");
-    for word in ["jobs/1/checkpoint.safetensors", "corrupt", "checksum"] {
+    for word in [name.as_str(), "corrupt", "checksum"] {
         assert!(
             failed.reason.contains(word),
             "{word:?} in {:?}",

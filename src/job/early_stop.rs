@@ -88,7 +88,9 @@ impl EarlyStopState {
                 reference.mean, reference.step
             )
         };
-        Some(format!("no improvement in {n} evaluation{plural} ({detail})"))
+        Some(format!(
+            "no improvement in {n} evaluation{plural} ({detail})"
+        ))
     }
 }
 
@@ -146,7 +148,12 @@ mod tests {
     fn the_reason_names_the_patience_and_the_reference() {
         let r = rule(2, 0.0, 0);
         let mut state = EarlyStopState::default();
-        for (step, mean) in [(1000, -150.0), (2000, -120.25), (3000, -130.0), (4000, -121.0)] {
+        for (step, mean) in [
+            (1000, -150.0),
+            (2000, -120.25),
+            (3000, -130.0),
+            (4000, -121.0),
+        ] {
             state.observe(&r, step, mean);
         }
         assert_eq!(

@@ -568,7 +568,6 @@ fn policy_path(store: &Store, id: u64, which: Which) -> PathBuf {
     })
 }
 
-
 impl Shared {
     fn job(&self, id: u64) -> Result<Arc<JobHandle>, JobError> {
         self.jobs

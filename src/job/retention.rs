@@ -156,13 +156,21 @@ mod tests {
         assert_eq!(doomed(&steps, keep(2), None), [1000, 2000, 3000]);
         assert_eq!(doomed(&steps, keep(10), Some(1000)), Vec::<u64>::new());
         // 0, the default: the latest only, as before retention.
-        assert_eq!(doomed(&steps, keep(0), Some(2000)), [1000, 2000, 3000, 4000]);
+        assert_eq!(
+            doomed(&steps, keep(0), Some(2000)),
+            [1000, 2000, 3000, 4000]
+        );
         assert_eq!(doomed(&[], keep(0), None), Vec::<u64>::new());
     }
 
     #[test]
     fn the_best_is_the_first_of_the_highest_evaluation_mean() {
-        let evals = scored(&[(1000, -300.0), (2000, -150.0), (3000, -150.0), (4000, -200.0)]);
+        let evals = scored(&[
+            (1000, -300.0),
+            (2000, -150.0),
+            (3000, -150.0),
+            (4000, -200.0),
+        ]);
         assert_eq!(best(&evals).map(|b| b.step), Some(2000));
         assert_eq!(best(&[]), None);
     }
@@ -193,7 +201,10 @@ mod tests {
         let step = |c: Option<&CheckpointInfo>| c.map(|c| c.step);
         assert_eq!(step(choose(&kept, CheckpointChoice::Latest)), Some(3000));
         assert_eq!(step(choose(&kept, CheckpointChoice::Best)), Some(2000));
-        assert_eq!(step(choose(&kept, CheckpointChoice::Step(2500))), Some(2500));
+        assert_eq!(
+            step(choose(&kept, CheckpointChoice::Step(2500))),
+            Some(2500)
+        );
         assert_eq!(step(choose(&kept, CheckpointChoice::Step(1000))), None);
     }
 }

@@ -12,9 +12,8 @@ use std::time::Duration;
 use crate::algo::{self, EpisodeMetrics, LearnError, Learner};
 
 use super::{
-    EventKind, JobError, JobHandle, JobState, Retention, STOP_GRACE, ScoredStep, Shared,
-    Snapshot, StopRequest, Which, now_ms, policy_file, policy_path, public_id, retention,
-    validate,
+    EventKind, JobError, JobHandle, JobState, Retention, STOP_GRACE, ScoredStep, Shared, Snapshot,
+    StopRequest, Which, now_ms, policy_file, policy_path, public_id, retention, validate,
 };
 
 /// How a run ended, short of an error.

@@ -521,7 +521,11 @@ mod tests {
         for step in [1000, 200] {
             write_atomic(&store.checkpoint_path(1, step), b"state").expect("write");
         }
-        fs::write(store.checkpoint_dir(1).join("step-000000009000.tmp"), b"torn").expect("tmp");
+        fs::write(
+            store.checkpoint_dir(1).join("step-000000009000.tmp"),
+            b"torn",
+        )
+        .expect("tmp");
         let steps: Vec<u64> = store
             .checkpoints(1, 0)
             .expect("list")
@@ -531,7 +535,9 @@ mod tests {
         assert_eq!(steps, [200, 300, 1000]);
         let files = store.checkpoints(1, 0).expect("list");
         store.remove_checkpoint(&files[0]).expect("remove");
-        store.remove_checkpoint(&files[0]).expect("removing twice is done");
+        store
+            .remove_checkpoint(&files[0])
+            .expect("removing twice is done");
         assert_eq!(store.checkpoints(1, 0).expect("list").len(), 2);
     }
 }

@@ -276,3 +276,29 @@ impl Decoder for RawCodec {
         Ok(Some(out))
     }
 }
+
+/// The checkpoint files of job number `job` in `data_dir`, by step, oldest first.
+pub fn checkpoint_files(data_dir: &Path, job: u64) -> Vec<(u64, PathBuf)> {
+    let dir = data_dir.join(format!("jobs/{job}/checkpoints"));
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let mut files: Vec<(u64, PathBuf)> = entries
+        .map(|e| e.expect("a directory entry").path())
+        .filter_map(|path| {
+            let name = path.file_name()?.to_str()?;
+            let step = name.strip_prefix("step-")?.strip_suffix(".safetensors")?;
+            Some((step.parse().ok()?, path))
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+/// The latest checkpoint file of job number `job` in `data_dir`.
+pub fn latest_checkpoint(data_dir: &Path, job: u64) -> PathBuf {
+    checkpoint_files(data_dir, job)
+        .pop()
+        .unwrap_or_else(|| panic!("job {job} has no checkpoint in {}", data_dir.display()))
+        .1
+}

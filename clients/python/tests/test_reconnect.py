@@ -105,10 +105,8 @@ def test_watch_rides_out_a_server_restart_and_failed_jobs_exit_1(
                 assert time.monotonic() < deadline, "no checkpoint written"
                 time.sleep(0.05)
             server.stop()  # the job checkpoints and stays RUNNING
-            checkpoint = (
-                data_dir / "jobs" / job.job_id.removeprefix("job-") / "checkpoint.safetensors"
-            )
-            assert checkpoint.is_file()
+            checkpoints = data_dir / "jobs" / job.job_id.removeprefix("job-") / "checkpoints"
+            checkpoint = sorted(checkpoints.glob("step-*.safetensors"))[-1]
             checkpoint.write_bytes(b"not a checkpoint")
             time.sleep(0.5)  # the watcher is now retrying against a dead port
             server.start()  # same port, same data: the job resumes and fails to restore

@@ -89,7 +89,8 @@ def test_the_generated_service_has_every_rpc() -> None:
 
     service = dojo_pb2.DESCRIPTOR.services_by_name["DojoService"]
     assert [m.name for m in service.methods] == [
-        "StartJob", "GetJob", "ListJobs", "StopJob", "PauseJob", "ResumeJob", "StreamMetrics",
+        "StartJob", "GetJob", "ListJobs", "StopJob", "PauseJob", "ResumeJob", "ListCheckpoints",
+        "StreamMetrics",
         "Act", "ExportPolicy",
         "ListEnvironments", "ListAlgorithms",
     ]  # fmt: skip

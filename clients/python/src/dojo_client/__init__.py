@@ -29,7 +29,9 @@ from .frames import EPISODE_COLUMNS, episode_rows, episodes_frame
 from .plot import plot_learning_curve
 from .types import (
     Algorithm,
+    Checkpoint,
     CheckpointEvent,
+    EarlyStopProgress,
     Environment,
     EpisodeEvent,
     EvaluationEvent,
@@ -48,11 +50,13 @@ __version__ = "0.1.0"
 __all__ = [
     "Algorithm",
     "AlreadyExists",
+    "Checkpoint",
     "CheckpointEvent",
     "Client",
     "DEFAULT_ADDRESS",
     "DojoError",
     "EPISODE_COLUMNS",
+    "EarlyStopProgress",
     "Environment",
     "EpisodeEvent",
     "EvaluationEvent",

@@ -17,6 +17,7 @@ from .client import Client, default_address
 from .errors import DojoError
 from .plot import plot_learning_curve
 from .types import (
+    Checkpoint,
     CheckpointEvent,
     EpisodeEvent,
     EvaluationEvent,
@@ -95,6 +96,36 @@ def build_parser() -> argparse.ArgumentParser:
         "--label", dest="labels", action="append", type=parse_label, default=[], metavar="K=V"
     )
     s.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps (0: never)")
+    s.add_argument("--eval-episodes", type=int, default=0, help="episodes per evaluation (0: 5)")
+    s.add_argument(
+        "--checkpoint-every", type=int, default=0, help="checkpoint every N steps (0: 10000)"
+    )
+    s.add_argument(
+        "--patience",
+        type=int,
+        default=0,
+        help="early stopping: end after N evaluations without improvement (needs --eval-every)",
+    )
+    s.add_argument(
+        "--min-delta",
+        type=float,
+        default=0.0,
+        help="with --patience: the improvement of the evaluation mean that counts (default 0)",
+    )
+    s.add_argument(
+        "--patience-warmup",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --patience: the first N evaluations never count against it",
+    )
+    s.add_argument(
+        "--keep-checkpoints",
+        type=int,
+        default=0,
+        metavar="N",
+        help="keep the latest N checkpoints plus the best (default: only the latest)",
+    )
 
     ls = sub.add_parser("list", help="list jobs, newest first")
     ls.add_argument("--state", default=None, choices=[s.value for s in JobState], type=str.upper)
@@ -119,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     pa.add_argument("job_id")
     re_ = sub.add_parser("resume", help="resume a paused job where it paused")
     re_.add_argument("job_id")
+
+    ck = sub.add_parser("checkpoints", help="list the checkpoints a job keeps")
+    ck.add_argument("job_id")
 
     e = sub.add_parser("export", help="write a job's policy as safetensors + JSON")
     e.add_argument("job_id")
@@ -161,6 +195,19 @@ def print_jobs(jobs: Sequence[Job], out: TextIO) -> None:
         print(
             f"{j.job_id:<10} {j.state.value:<10} {j.spec.algo:<5} {j.spec.env:<26} {steps:>21} "
             f"{j.episodes_done:>8} {_fmt(j.mean_100)}  {j.spec.name}",
+            file=out,
+        )
+
+
+def print_checkpoints(checkpoints: Sequence[Checkpoint], out: TextIO) -> None:
+    """A table of kept checkpoints, oldest first: step, time, size, evaluation mean, flags."""
+    print(f"{'STEP':>12} {'WRITTEN':<25} {'BYTES':>12} {'EVAL_MEAN':>10}  KEPT AS", file=out)
+    for c in checkpoints:
+        written = c.time.isoformat(timespec="seconds") if c.time else "-"
+        flags = ", ".join(f for f, on in (("latest", c.latest), ("best", c.best)) if on)
+        print(
+            f"{c.total_steps:>12} {written:<25} {c.bytes:>12} {_fmt(c.eval_mean_return)}  "
+            f"{flags or '-'}",
             file=out,
         )
 
@@ -227,6 +274,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 name=args.name,
                 labels=dict(args.labels),
                 eval_every_steps=args.eval_every,
+                eval_episodes=args.eval_episodes,
+                checkpoint_every_steps=args.checkpoint_every,
+                patience=args.patience,
+                min_delta=args.min_delta,
+                patience_warmup_evals=args.patience_warmup,
+                keep_checkpoints=args.keep_checkpoints,
             )
             print(
                 f"started {job.job_id} ({job.state.value}): {job.spec.algo} on {job.spec.env}",
@@ -243,6 +296,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             act = {"stop": client.stop_job, "pause": client.pause_job, "resume": client.resume_job}
             job = act[args.command](args.job_id)
             print(f"{job.job_id} {job.state.value}: {job.reason}", file=out)
+        elif args.command == "checkpoints":
+            print_checkpoints(client.list_checkpoints(args.job_id), out)
         elif args.command == "export":
             exported = client.export_policy(
                 args.job_id, args.path, policy="best" if args.best else "current"

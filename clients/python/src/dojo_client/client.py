@@ -18,6 +18,7 @@ from .errors import DojoError, Unavailable, from_rpc_error
 from .frames import episodes_frame
 from .types import (
     Algorithm,
+    Checkpoint,
     Environment,
     EpisodeEvent,
     Event,
@@ -132,6 +133,10 @@ class Client:
         eval_every_steps: int = 0,
         eval_episodes: int = 0,
         checkpoint_every_steps: int = 0,
+        patience: int = 0,
+        min_delta: float = 0.0,
+        patience_warmup_evals: int = 0,
+        keep_checkpoints: int = 0,
         request_id: str | None = None,
         retry_for: float = 10.0,
     ) -> Job:
@@ -143,6 +148,14 @@ class Client:
         (``{"net_arch": [64, 64], "batch_size": 64}``); `env_params` change the physics
         (``{"g": 9.81}``). With `stop_score` the job succeeds once the 100-episode mean
         return reaches it. `seed` None means 0; the same spec and seed give the same run.
+        `eval_every_steps` > 0 evaluates deterministically every that many steps
+        (`eval_episodes` episodes, 0: 5); `checkpoint_every_steps` 0 means 10000.
+
+        Early stopping: with `patience` (needs `eval_every_steps`), the job succeeds once that
+        many evaluations in a row have not beaten the reference mean return (the last
+        improving evaluation's) by more than `min_delta`; the first `patience_warmup_evals`
+        evaluations never count. `keep_checkpoints` keeps the latest that many checkpoints
+        plus the best (0: only the latest); see `list_checkpoints`.
         `request_id` and `retry_for` are as in `submit`.
         """
         spec = JobSpec(
@@ -158,6 +171,10 @@ class Client:
             eval_every_steps=eval_every_steps,
             eval_episodes=eval_episodes,
             checkpoint_every_steps=checkpoint_every_steps,
+            patience=patience,
+            min_delta=min_delta,
+            patience_warmup_evals=patience_warmup_evals,
+            keep_checkpoints=keep_checkpoints,
         )
         return self.submit(spec, request_id=request_id, retry_for=retry_for)
 
@@ -248,6 +265,13 @@ class Client:
         raises FailedPrecondition.
         """
         return convert.job(self._call("ResumeJob", pb.ResumeJobRequest(job_id=job_id)))
+
+    def list_checkpoints(self, job_id: str) -> list[Checkpoint]:
+        """The checkpoints the job keeps on the server, oldest first: each one's step, time,
+        size, whether it is the latest and/or the best, and the evaluation mean at its step.
+        """
+        response = self._call("ListCheckpoints", pb.ListCheckpointsRequest(job_id=job_id))
+        return [convert.checkpoint(c) for c in response.checkpoints]
 
     # -- metrics -------------------------------------------------------------------------
 

@@ -11,7 +11,9 @@ from google.protobuf import json_format, struct_pb2, timestamp_pb2
 from ._proto.dojo.v1 import dojo_pb2 as pb
 from .types import (
     Algorithm,
+    Checkpoint,
     CheckpointEvent,
+    EarlyStopProgress,
     Environment,
     EpisodeEvent,
     EvaluationEvent,
@@ -124,6 +126,10 @@ def spec_to_proto(spec: JobSpec) -> pb.JobSpec:
         eval_every_steps=spec.eval_every_steps,
         eval_episodes=spec.eval_episodes,
         checkpoint_every_steps=spec.checkpoint_every_steps,
+        patience=spec.patience,
+        min_delta=float(spec.min_delta),
+        patience_warmup_evals=spec.patience_warmup_evals,
+        keep_checkpoints=spec.keep_checkpoints,
     )
     for key, value in spec.hyperparams.items():
         msg.hyperparams[key].CopyFrom(to_value(value))
@@ -149,6 +155,34 @@ def spec_from_proto(msg: pb.JobSpec) -> JobSpec:
         eval_every_steps=msg.eval_every_steps,
         eval_episodes=msg.eval_episodes,
         checkpoint_every_steps=msg.checkpoint_every_steps,
+        patience=msg.patience,
+        min_delta=msg.min_delta,
+        patience_warmup_evals=msg.patience_warmup_evals,
+        keep_checkpoints=msg.keep_checkpoints,
+    )
+
+
+def early_stop(msg: pb.EarlyStopProgress) -> EarlyStopProgress:
+    """The EarlyStopProgress for a proto one."""
+    return EarlyStopProgress(
+        evaluations=msg.evaluations,
+        without_improvement=msg.without_improvement,
+        reference_mean_return=msg.reference_mean_return
+        if msg.HasField("reference_mean_return")
+        else None,
+        reference_step=msg.reference_step,
+    )
+
+
+def checkpoint(msg: pb.Checkpoint) -> Checkpoint:
+    """The Checkpoint for a proto one."""
+    return Checkpoint(
+        total_steps=msg.total_steps,
+        time=timestamp(msg.time, msg.HasField("time")),
+        latest=msg.latest,
+        best=msg.best,
+        eval_mean_return=msg.eval_mean_return if msg.HasField("eval_mean_return") else None,
+        bytes=msg.bytes,
     )
 
 
@@ -187,6 +221,7 @@ def job(msg: pb.Job) -> Job:
         created_at=timestamp(msg.created_at, msg.HasField("created_at")),
         started_at=timestamp(msg.started_at, msg.HasField("started_at")),
         ended_at=timestamp(msg.ended_at, msg.HasField("ended_at")),
+        early_stop=early_stop(msg.early_stop) if msg.HasField("early_stop") else None,
     )
 
 

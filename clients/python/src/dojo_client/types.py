@@ -43,6 +43,42 @@ class JobSpec:
     eval_every_steps: int = 0
     eval_episodes: int = 0
     checkpoint_every_steps: int = 0
+    patience: int = 0
+    """Early stopping: end SUCCEEDED after this many evaluations in a row without improvement
+    (0: off; needs `eval_every_steps`)."""
+    min_delta: float = 0.0
+    """An evaluation improves when its mean return beats the reference by more than this."""
+    patience_warmup_evals: int = 0
+    """Evaluations at the start that never count against `patience`."""
+    keep_checkpoints: int = 0
+    """Keep the latest this many checkpoints plus the best (0: only the latest)."""
+
+
+@dataclass(frozen=True)
+class EarlyStopProgress:
+    """Where a job's early stopping stands (`Job.early_stop`, when its spec has `patience`)."""
+
+    evaluations: int
+    without_improvement: int
+    """Evaluations in a row without improvement; the job ends when this reaches `patience`."""
+    reference_mean_return: float | None
+    """Mean return of the last improving evaluation (None before the first evaluation)."""
+    reference_step: int
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint a job keeps on the server (`Client.list_checkpoints`)."""
+
+    total_steps: int
+    time: datetime | None
+    latest: bool
+    """The one a restart or a resume continues from."""
+    best: bool
+    """Holds the job's best evaluation (the first of the highest mean return)."""
+    eval_mean_return: float | None
+    """Mean return of the evaluation at its step, if one ran there."""
+    bytes: int
 
 
 @dataclass(frozen=True)
@@ -79,6 +115,8 @@ class Job:
     created_at: datetime | None
     started_at: datetime | None
     ended_at: datetime | None
+    early_stop: EarlyStopProgress | None = None
+    """Early stopping's count, when the spec has `patience`."""
 
     @property
     def ended(self) -> bool:
