@@ -1065,8 +1065,7 @@ fn assemble(
     env_params: impl IntoIterator<Item = (String, Value)>,
     algo: String,
     hyperparams: impl IntoIterator<Item = (String, Value)>,
-    scalars: Scalars,
-    stopping: Stopping,
+    (scalars, stopping): (Scalars, Stopping),
 ) -> pb::JobSpec {
     let (seed, total_steps, stop_score, eval_every_steps, eval_episodes, checkpoint_every_steps) =
         scalars;
@@ -1136,8 +1135,7 @@ fn valid_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
                         env_params,
                         algo,
                         hyperparams,
-                        tail,
-                        stopping,
+                        (tail, stopping),
                     )
                 },
             )
@@ -1426,8 +1424,7 @@ fn chaos_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
                 env_params,
                 algo,
                 hyperparams,
-                tail,
-                stopping,
+                (tail, stopping),
             )
         })
         .boxed()
