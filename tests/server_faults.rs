@@ -12,7 +12,7 @@
 mod server_common;
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -28,7 +28,7 @@ const KILLS: usize = 20;
 enum Moment {
     /// A random delay (in ms) after the job's first new event since the restart.
     Delay(u64),
-    /// While `checkpoint.tmp` exists.
+    /// While a checkpoint's temporary file (`checkpoints/step-<step>.tmp`) exists.
     CheckpointWrite,
     /// Right after the episode that makes an evaluation due (and a delay in ms, for learners
     /// that report more episodes of the same unit before they evaluate).
@@ -164,13 +164,23 @@ async fn follow(
     false
 }
 
+/// Whether a checkpoint is being written in `checkpoints` (a job's checkpoint directory): its
+/// temporary file, named by the step it holds, exists.
+fn writing(checkpoints: &Path) -> bool {
+    std::fs::read_dir(checkpoints).is_ok_and(|entries| {
+        entries
+            .flatten()
+            .any(|e| e.path().extension().is_some_and(|x| x == "tmp"))
+    })
+}
+
 /// Kills `server` at `moment`: the thread waits for `armed`, then for the moment, then SIGKILLs.
 /// Returns whether the moment demonstrably landed (for a checkpoint write) and the evaluation
 /// step aimed at (for an evaluation).
 fn killer(
     server: Server,
     moment: Moment,
-    tmp: PathBuf,
+    checkpoints: PathBuf,
     armed: mpsc::Receiver<()>,
     eval_due: mpsc::Receiver<u64>,
 ) -> std::thread::JoinHandle<(bool, Option<u64>)> {
@@ -184,7 +194,7 @@ fn killer(
             Moment::CheckpointWrite => {
                 let give_up = Instant::now() + Duration::from_secs(5);
                 while Instant::now() < give_up {
-                    if tmp.exists() {
+                    if writing(&checkpoints) {
                         landed = true;
                         break;
                     }
@@ -200,7 +210,7 @@ fn killer(
         server.child.wait().expect("wait");
         // The process is gone: a temporary file still there is a write it cut short (the
         // server removes leftovers when the job starts again).
-        landed &= tmp.exists();
+        landed &= writing(&checkpoints);
         (landed, aimed)
     })
 }
@@ -265,11 +275,11 @@ async fn survive_kills(spec: pb::JobSpec, seed: u64, unit: u64, eval_delay_ms: u
         .into_inner()
         .jobs;
     assert_eq!(listed.len(), 1, "one job however the kill fell");
-    let tmp = dir
+    let checkpoints = dir
         .path()
         .join("jobs")
         .join(id.trim_start_matches("job-"))
-        .join("checkpoint.tmp");
+        .join("checkpoints");
 
     let mut acked = BTreeMap::new();
     let mut aimed_evals = Vec::new();
@@ -285,7 +295,7 @@ async fn survive_kills(spec: pb::JobSpec, seed: u64, unit: u64, eval_delay_ms: u
         let after = acked.keys().next_back().copied().unwrap_or(0);
         let mut client = server.client().await;
         let data_dir = server.data_dir.clone();
-        let kill = killer(server, moment, tmp.clone(), armed_rx, eval_rx);
+        let kill = killer(server, moment, checkpoints.clone(), armed_rx, eval_rx);
         ended = follow(
             &mut client,
             &id,

@@ -748,6 +748,106 @@ mod tests {
         assert_eq!(manager.get(id).expect("get").state, JobState::Stopped);
     }
 
+    /// ListCheckpoints' view and `find_checkpoint` over files on disk and recorded
+    /// evaluations: the latest, the best (the first of the highest evaluation mean), a step,
+    /// and FAILED_PRECONDITION naming what is kept.
+    #[test]
+    fn find_checkpoint_picks_the_latest_the_best_or_a_step() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let limits = Limits {
+            max_jobs: 1,
+            memory_bytes: 1 << 30,
+        };
+        let manager = Manager::open(dir.path(), limits).expect("open");
+        let mut record = JobRecord {
+            id: 0,
+            spec: JobSpec::default(),
+            state: JobState::Stopped,
+            reason: "stopped by request".into(),
+            config: serde_json::Value::Null,
+            memory_bytes: 0,
+            created_ms: 0,
+            started_ms: Some(0),
+            ended_ms: Some(0),
+            steps_done: 3000,
+            episodes_done: 15,
+            mean_100: None,
+            best_return: None,
+            last_eval: None,
+            checkpoint_step: 3000,
+            best_score: None,
+            request_id: None,
+            early_stop: EarlyStopState::default(),
+        };
+        let first = Event {
+            seq: 1,
+            time_ms: 0,
+            kind: EventKind::State {
+                state: JobState::Stopped,
+                reason: record.reason.clone(),
+            },
+        };
+        let store = manager.store();
+        let id = store.insert_job(&mut record, &first).expect("insert");
+        let job = Arc::new(JobHandle::new(record, 1));
+        manager
+            .shared
+            .jobs
+            .write()
+            .expect("lock")
+            .insert(id, job.clone());
+        let none = manager.find_checkpoint(id, CheckpointChoice::Latest);
+        assert!(
+            matches!(&none, Err(JobError::FailedPrecondition(m)) if m.ends_with("it keeps none")),
+            "{none:?}"
+        );
+        for (step, mean) in [(1000, -300.0), (2000, -150.0), (3000, -150.0)] {
+            let eval = crate::algo::EvalMetrics {
+                total_steps: step,
+                episodes: 1,
+                mean_return: mean,
+                std_return: 0.0,
+                mean_length: 200.0,
+                success_rate: None,
+            };
+            job.emit(store, EventKind::Evaluation(eval), |_| {})
+                .expect("emit");
+        }
+        for step in [2000, 3000] {
+            store::write_atomic(&store.checkpoint_path(id, step), b"state").expect("write");
+        }
+        let pick = |choice| {
+            manager
+                .find_checkpoint(id, choice)
+                .map(|c| (c.step, c.path))
+        };
+        let at = |step| store.checkpoint_path(id, step);
+        assert_eq!(
+            pick(CheckpointChoice::Latest).expect("latest"),
+            (3000, at(3000))
+        );
+        assert_eq!(
+            pick(CheckpointChoice::Best).expect("best"),
+            (2000, at(2000))
+        );
+        assert_eq!(
+            pick(CheckpointChoice::Step(2000)).expect("step"),
+            (2000, at(2000))
+        );
+        let missing = pick(CheckpointChoice::Step(1000));
+        assert!(
+            matches!(&missing, Err(JobError::FailedPrecondition(m))
+                if m == "job-1 has no checkpoint at step 1000; it keeps those of steps 2000, 3000"),
+            "{missing:?}"
+        );
+        let kept = manager.checkpoints(id).expect("list");
+        let means: Vec<_> = kept.iter().map(|c| (c.step, c.eval_mean, c.best)).collect();
+        assert_eq!(
+            means,
+            [(2000, Some(-150.0), true), (3000, Some(-150.0), false)]
+        );
+    }
+
     async fn drain(stream: &mut EventStream, slow: bool) -> Vec<u64> {
         let mut seqs = Vec::new();
         while let Some(event) = stream.next().await {

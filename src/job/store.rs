@@ -327,7 +327,9 @@ impl Store {
         })
     }
 
-    /// Job `id`'s recorded evaluations (step and mean return), in the order they ran.
+    /// Job `id`'s recorded evaluations (step and mean return), in the order they ran. One
+    /// scan of the job's events: called when a job starts and by ListCheckpoints, not per
+    /// step.
     pub fn evaluations(&self, id: u64) -> Result<Vec<ScoredStep>, JobError> {
         self.with_reader(|conn| {
             let mut stmt = conn.prepare_cached(
@@ -335,12 +337,19 @@ impl Store {
                  FROM events WHERE job_id = ?1 AND kind = 'evaluation' ORDER BY seq",
             )?;
             let rows = stmt.query_map([id as i64], |r| {
-                Ok(ScoredStep {
-                    step: r.get::<_, i64>(0)? as u64,
-                    mean: r.get::<_, f64>(1)?,
-                })
+                Ok((r.get::<_, i64>(0)?, r.get::<_, Option<f64>>(1)?))
             })?;
-            Ok(rows.collect::<Result<_, _>>()?)
+            let mut out = Vec::new();
+            for row in rows {
+                // JSON has no NaN: serde writes a non-finite mean as null, which scores nothing.
+                if let (step, Some(mean)) = row? {
+                    out.push(ScoredStep {
+                        step: step as u64,
+                        mean,
+                    });
+                }
+            }
+            Ok(out)
         })
     }
 
