@@ -7,10 +7,12 @@
 //! has sent and going back to the store whenever the hub skips ahead (a lagging receiver), so
 //! a reader never sees a metric that could be lost and never slows the runner.
 
+mod early_stop;
 mod error;
 mod event;
 mod handle;
 pub mod policy_file;
+mod retention;
 mod runner;
 mod spec;
 pub mod store;
@@ -27,15 +29,18 @@ use tokio::sync::watch;
 
 use crate::algo::noise::LearnRng;
 
+pub use early_stop::{EarlyStop, EarlyStopState, ScoredStep};
 pub use error::JobError;
 pub use event::update_summary;
 pub use event::{Event, EventKind, JobState, now_ms};
 use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
+pub use retention::{CheckpointChoice, CheckpointInfo, Retention};
 pub use runner::{due, eval_seed};
 pub use spec::{
     DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobChanges, JobRecord, JobSpec,
-    MAX_TOTAL_STEPS, Updated, Validated, apply_changes, check_names, parse_id, public_id, validate,
+    MAX_KEEP_CHECKPOINTS, MAX_TOTAL_STEPS, Updated, Validated, apply_changes, check_names,
+    parse_id, public_id, validate,
 };
 pub use store::Store;
 pub use stream::EventStream;
@@ -211,6 +216,7 @@ impl Manager {
             request_id: request_id.clone(),
             pending_changes: Vec::new(),
             submitted_spec: None,
+            early_stop: EarlyStopState::default(),
         };
         let submitted = Event {
             seq: 1,
@@ -542,6 +548,47 @@ impl Manager {
         )))
     }
 
+    /// Job `id`'s kept checkpoints, oldest first, with the evaluation recorded at each one's
+    /// step. Blocking: it reads the job's directory and its evaluations.
+    pub fn checkpoints(&self, id: u64) -> Result<Vec<CheckpointInfo>, JobError> {
+        let job = self.shared.job(id)?;
+        let store = &self.shared.store;
+        let files = store.checkpoints(id, job.record().checkpoint_step)?;
+        if files.is_empty() {
+            return Ok(Vec::new());
+        }
+        Ok(retention::describe(&files, &store.evaluations(id)?))
+    }
+
+    /// The kept checkpoint of job `id` that `choice` picks (with its file, for a job started
+    /// from it); FAILED_PRECONDITION naming the kept steps when there is none. Blocking: see
+    /// [`Manager::checkpoints`].
+    pub fn find_checkpoint(
+        &self,
+        id: u64,
+        choice: CheckpointChoice,
+    ) -> Result<CheckpointInfo, JobError> {
+        let kept = self.checkpoints(id)?;
+        if let Some(found) = retention::choose(&kept, choice) {
+            return Ok(found.clone());
+        }
+        let what = match choice {
+            CheckpointChoice::Latest => "checkpoint".to_owned(),
+            CheckpointChoice::Best => "checkpoint of its best evaluation".to_owned(),
+            CheckpointChoice::Step(s) => format!("checkpoint at step {s}"),
+        };
+        let steps: Vec<String> = kept.iter().map(|c| c.step.to_string()).collect();
+        let kept = if steps.is_empty() {
+            "none".to_owned()
+        } else {
+            format!("those of steps {}", steps.join(", "))
+        };
+        Err(JobError::FailedPrecondition(format!(
+            "{} has no {what}; it keeps {kept}",
+            public_id(id)
+        )))
+    }
+
     /// Applies a policy to one observation. Blocking: see [`Manager::policy`].
     pub fn act(
         &self,
@@ -615,11 +662,6 @@ fn policy_path(store: &Store, id: u64, which: Which) -> PathBuf {
         Which::Current => "current.policy",
         Which::Best => "best.policy",
     })
-}
-
-/// Where a job's training checkpoint lives.
-fn checkpoint_path(store: &Store, id: u64) -> PathBuf {
-    store.job_dir(id).join("checkpoint.safetensors")
 }
 
 impl Shared {
@@ -778,6 +820,7 @@ mod tests {
             request_id: None,
             pending_changes: Vec::new(),
             submitted_spec: None,
+            early_stop: EarlyStopState::default(),
         };
         let paused = Event {
             seq: 1,
@@ -801,6 +844,106 @@ mod tests {
         assert_eq!(stopped.reason, "stopped by request while paused");
         manager.shared.finished(id);
         assert_eq!(manager.get(id).expect("get").state, JobState::Stopped);
+    }
+
+    /// ListCheckpoints' view and `find_checkpoint` over files on disk and recorded
+    /// evaluations: the latest, the best (the first of the highest evaluation mean), a step,
+    /// and FAILED_PRECONDITION naming what is kept.
+    #[test]
+    fn find_checkpoint_picks_the_latest_the_best_or_a_step() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let limits = Limits {
+            max_jobs: 1,
+            memory_bytes: 1 << 30,
+        };
+        let manager = Manager::open(dir.path(), limits).expect("open");
+        let mut record = JobRecord {
+            id: 0,
+            spec: JobSpec::default(),
+            state: JobState::Stopped,
+            reason: "stopped by request".into(),
+            config: serde_json::Value::Null,
+            memory_bytes: 0,
+            created_ms: 0,
+            started_ms: Some(0),
+            ended_ms: Some(0),
+            steps_done: 3000,
+            episodes_done: 15,
+            mean_100: None,
+            best_return: None,
+            last_eval: None,
+            checkpoint_step: 3000,
+            best_score: None,
+            request_id: None,
+            early_stop: EarlyStopState::default(),
+        };
+        let first = Event {
+            seq: 1,
+            time_ms: 0,
+            kind: EventKind::State {
+                state: JobState::Stopped,
+                reason: record.reason.clone(),
+            },
+        };
+        let store = manager.store();
+        let id = store.insert_job(&mut record, &first).expect("insert");
+        let job = Arc::new(JobHandle::new(record, 1));
+        manager
+            .shared
+            .jobs
+            .write()
+            .expect("lock")
+            .insert(id, job.clone());
+        let none = manager.find_checkpoint(id, CheckpointChoice::Latest);
+        assert!(
+            matches!(&none, Err(JobError::FailedPrecondition(m)) if m.ends_with("it keeps none")),
+            "{none:?}"
+        );
+        for (step, mean) in [(1000, -300.0), (2000, -150.0), (3000, -150.0)] {
+            let eval = crate::algo::EvalMetrics {
+                total_steps: step,
+                episodes: 1,
+                mean_return: mean,
+                std_return: 0.0,
+                mean_length: 200.0,
+                success_rate: None,
+            };
+            job.emit(store, EventKind::Evaluation(eval), |_| {})
+                .expect("emit");
+        }
+        for step in [2000, 3000] {
+            store::write_atomic(&store.checkpoint_path(id, step), b"state").expect("write");
+        }
+        let pick = |choice| {
+            manager
+                .find_checkpoint(id, choice)
+                .map(|c| (c.step, c.path))
+        };
+        let at = |step| store.checkpoint_path(id, step);
+        assert_eq!(
+            pick(CheckpointChoice::Latest).expect("latest"),
+            (3000, at(3000))
+        );
+        assert_eq!(
+            pick(CheckpointChoice::Best).expect("best"),
+            (2000, at(2000))
+        );
+        assert_eq!(
+            pick(CheckpointChoice::Step(2000)).expect("step"),
+            (2000, at(2000))
+        );
+        let missing = pick(CheckpointChoice::Step(1000));
+        assert!(
+            matches!(&missing, Err(JobError::FailedPrecondition(m))
+                if m == "job-1 has no checkpoint at step 1000; it keeps those of steps 2000, 3000"),
+            "{missing:?}"
+        );
+        let kept = manager.checkpoints(id).expect("list");
+        let means: Vec<_> = kept.iter().map(|c| (c.step, c.eval_mean, c.best)).collect();
+        assert_eq!(
+            means,
+            [(2000, Some(-150.0), true), (3000, Some(-150.0), false)]
+        );
     }
 
     async fn drain(stream: &mut EventStream, slow: bool) -> Vec<u64> {
@@ -844,6 +987,7 @@ mod tests {
             request_id: None,
             pending_changes: Vec::new(),
             submitted_spec: None,
+            early_stop: EarlyStopState::default(),
         };
         let started = Event {
             seq: 1,

@@ -27,6 +27,7 @@ from .sweep import (
     parse_seeds,
 )
 from .types import (
+    Checkpoint,
     CheckpointEvent,
     EpisodeEvent,
     EvaluationEvent,
@@ -187,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="new hyperparameter value, as JSON or text, of those the algorithm can change "
         "mid-run: --set learning_rate=3e-4 --set clip_range=lin_0.1",
     )
+    ck = sub.add_parser("checkpoints", help="list the checkpoints a job keeps")
+    ck.add_argument("job_id")
 
     e = sub.add_parser("export", help="write a job's policy as safetensors + JSON")
     e.add_argument("job_id")
@@ -244,6 +247,27 @@ def _add_job_options(p: argparse.ArgumentParser, *, sweep: bool) -> None:
         "--eval-episodes", type=int, default=None if sweep else 0,
         help="episodes per evaluation (default the server's 5)",
     )  # fmt: skip
+    if sweep:
+        return
+    p.add_argument(
+        "--checkpoint-every", type=int, default=0, help="checkpoint every N steps (0: 10000)"
+    )
+    p.add_argument(
+        "--patience", type=int, default=0,
+        help="early stopping: end after N evaluations without improvement (needs --eval-every)",
+    )  # fmt: skip
+    p.add_argument(
+        "--min-delta", type=float, default=0.0,
+        help="with --patience: the improvement of the evaluation mean that counts (default 0)",
+    )  # fmt: skip
+    p.add_argument(
+        "--patience-warmup", type=int, default=0, metavar="N",
+        help="with --patience: the first N evaluations never count against it",
+    )  # fmt: skip
+    p.add_argument(
+        "--keep-checkpoints", type=int, default=0, metavar="N",
+        help="keep the latest N checkpoints plus the best (default: only the latest)",
+    )  # fmt: skip
 
 
 def _jsonable(value: Any) -> Any:
@@ -277,6 +301,19 @@ def print_jobs(jobs: Sequence[Job], out: TextIO) -> None:
         print(
             f"{j.job_id:<10} {j.state.value:<10} {j.spec.algo:<5} {j.spec.env:<26} {steps:>21} "
             f"{j.episodes_done:>8} {_fmt(j.mean_100)}  {j.spec.name}",
+            file=out,
+        )
+
+
+def print_checkpoints(checkpoints: Sequence[Checkpoint], out: TextIO) -> None:
+    """A table of kept checkpoints, oldest first: step, time, size, evaluation mean, flags."""
+    print(f"{'STEP':>12} {'WRITTEN':<25} {'BYTES':>12} {'EVAL_MEAN':>10}  KEPT AS", file=out)
+    for c in checkpoints:
+        written = c.time.isoformat(timespec="seconds") if c.time else "-"
+        flags = ", ".join(f for f, on in (("latest", c.latest), ("best", c.best)) if on)
+        print(
+            f"{c.total_steps:>12} {written:<25} {c.bytes:>12} {_fmt(c.eval_mean_return)}  "
+            f"{flags or '-'}",
             file=out,
         )
 
@@ -468,6 +505,11 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 labels=dict(args.labels),
                 eval_every_steps=args.eval_every,
                 eval_episodes=args.eval_episodes,
+                checkpoint_every_steps=args.checkpoint_every,
+                patience=args.patience,
+                min_delta=args.min_delta,
+                patience_warmup_evals=args.patience_warmup,
+                keep_checkpoints=args.keep_checkpoints,
             )
             print(
                 f"started {job.job_id} ({job.state.value}): {job.spec.algo} on {job.spec.env}",
@@ -499,6 +541,8 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             shown = [f"total_steps {job.spec.total_steps}"]
             shown += [f"{k} {json.dumps(job.hyperparams.get(k))}" for k in sorted(hyperparams)]
             print(f"{job.job_id} {job.state.value}: {', '.join(shown)}", file=out)
+        elif args.command == "checkpoints":
+            print_checkpoints(client.list_checkpoints(args.job_id), out)
         elif args.command == "export":
             exported = client.export_policy(
                 args.job_id, args.path, policy="best" if args.best else "current"
