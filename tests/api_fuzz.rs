@@ -152,7 +152,7 @@ enum Rpc {
 }
 
 impl Rpc {
-    const ALL: [Rpc; 13] = [
+    const ALL: [Rpc; 14] = [
         Rpc::StartJob,
         Rpc::GetJob,
         Rpc::ListJobs,

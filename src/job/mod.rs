@@ -875,6 +875,8 @@ mod tests {
             checkpoint_step: 3000,
             best_score: None,
             request_id: None,
+            pending_changes: Vec::new(),
+            submitted_spec: None,
             early_stop: EarlyStopState::default(),
         };
         let first = Event {
