@@ -3182,9 +3182,11 @@ impl Ctx {
                     let unbuilt = self.job(n).is_some_and(|j| j.paused_unbuilt);
                     let maybe_unbuilt = job.reason.contains("while its learner was being built")
                         || job.reason.contains("while it was pausing")
-                        || (job.reason.contains("while paused") && unbuilt);
+                        || ((job.reason.contains("while paused")
+                            || job.reason.contains("while waiting to resume"))
+                            && unbuilt);
                     let built = !maybe_unbuilt;
-                    self.act_after_stop(w, n, &info, built).await;
+                    self.act_after_stop(w, n, &info, built, &job.reason).await;
                 }
             }
         }
@@ -3237,7 +3239,7 @@ impl Ctx {
         }
     }
 
-    async fn act_after_stop(&self, w: usize, n: u64, info: &JobInfo, built: bool) {
+    async fn act_after_stop(&self, w: usize, n: u64, info: &JobInfo, built: bool, reason: &str) {
         let Some(env) = info.env.as_deref().and_then(|id| self.cat.env(id)) else {
             return;
         };
@@ -3266,7 +3268,7 @@ impl Ctx {
                 && matches!(&outcome.result, Err(s) if s.code() == Code::FailedPrecondition
                     && s.message().contains("has no policy")) => {}
             _ => self.failure(format!(
-                "Act on job-{n} after it was stopped: {:?}\nit was started by: {}",
+                "Act on job-{n} after it was stopped ({reason:?}): {:?}\nit was started by: {}",
                 outcome.result.as_ref().map(|_| "a malformed action"),
                 info.request
             )),

@@ -218,8 +218,25 @@ async fn pause_resume_and_stop_answer_each_state() {
         is(j, pb::JobState::Running) && j.steps_done > paused.steps_done
     })
     .await;
+    // A job that ran, resumed while another holds the slot, waits in the queue: a pause or a
+    // stop there says so, not "before it ran" (found by api_fuzz).
+    pause(&mut client, &busy).await.expect("pause running");
+    let holder = start(&mut client, sac_pendulum(1_000_000)).await;
+    wait_for(&mut client, &holder, Duration::from_secs(30), |j| {
+        is(j, pb::JobState::Running)
+    })
+    .await;
+    let waiting = resume(&mut client, &busy)
+        .await
+        .expect("resume into the queue");
+    assert!(is(&waiting, pb::JobState::Pending), "{waiting:?}");
+    let paused = pause(&mut client, &busy).await.expect("pause queued");
+    assert_eq!(paused.reason, "paused by request while waiting to resume");
+    resume(&mut client, &busy).await.expect("resume again");
     let stopped = stop(&mut client, &busy).await.expect("stop");
     assert!(is(&stopped, pb::JobState::Stopped), "{stopped:?}");
+    assert_eq!(stopped.reason, "stopped by request while waiting to resume");
+    stop(&mut client, &holder).await.expect("stop the holder");
 
     let missing = pause(&mut client, "job-999")
         .await

@@ -299,8 +299,11 @@ impl Manager {
                 sched.queue.remove(pos);
             }
             // Recorded under the scheduler's lock, so a ResumeJob cannot queue it meanwhile.
+            // A queued job that ran before was resumed and waits for a slot again.
             let reason = if record.state == JobState::Paused {
                 "stopped by request while paused"
+            } else if record.started_ms.is_some() {
+                "stopped by request while waiting to resume"
             } else {
                 "stopped by request before it ran"
             }
@@ -352,7 +355,12 @@ impl Manager {
         }
         if let Some(pos) = sched.queue.iter().position(|&q| q == id) {
             sched.queue.remove(pos);
-            let reason = "paused by request before it ran".to_owned();
+            let reason = if record.started_ms.is_some() {
+                "paused by request while waiting to resume"
+            } else {
+                "paused by request before it ran"
+            }
+            .to_owned();
             job.change_state(&self.shared.store, JobState::Paused, reason)?;
             drop(sched);
             return Ok(job.record());
