@@ -167,8 +167,10 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
     assert!(took < STOP_BOUND, "shutdown took {took:?}");
     let server = Server::start(dir.path(), &["--max-jobs", "1"]);
     let mut client = server.client().await;
+    // Until its runner records the restart, the job shows the RUNNING record it was stored
+    // with ("started"): wait for the runner's own.
     let job = wait_for(&mut client, &second, Duration::from_secs(30), |j| {
-        is_state(j, pb::JobState::Running)
+        is_state(j, pb::JobState::Running) && j.reason != "started"
     })
     .await;
     assert!(job.reason.contains("restarted"), "{}", job.reason);
