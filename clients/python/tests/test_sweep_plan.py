@@ -140,6 +140,10 @@ def test_bad_seeds_say_what_is_wrong(text: str, message: str) -> None:
         ({"seeds": []}, "seeds: at least one seed"),
         ({"stop_score": "high"}, "stop_score: a number, got 'high'"),
         ({"name": "x" * 181}, "name: 1 to 180 characters"),
+        ({"patience": -1}, "patience: a whole number >= 0, got -1"),
+        ({"patience": 3, "min_delta": -1.0}, "min_delta: a number >= 0, got -1.0"),
+        ({"min_delta": 5.0}, "min_delta: only means something with patience > 0"),
+        ({"keep_checkpoints": 1.5}, "keep_checkpoints: a whole number >= 0, got 1.5"),
     ],
 )  # fmt: skip
 def test_bad_sweeps_fail_when_built_naming_the_field(fields: dict, message: str) -> None:
@@ -285,3 +289,23 @@ def test_results_table_and_curves_from_evaluations() -> None:
     assert [c.label for c in result.curves()] == [
         "c0 learning_rate=0.001 (n=3)", "c1 learning_rate=0.0003 (n=2)"
     ]  # fmt: skip
+
+
+def test_early_stopping_and_retention_reach_every_run_spec() -> None:
+    sweep = _sweep(search={"learning_rate": [1e-3, 3e-4]}, seeds=[0, 1], patience=3,
+                   min_delta=5.0, keep_checkpoints=2)  # fmt: skip
+    specs = [run.spec for run in sweep.runs()]
+    assert len(specs) == 4
+    assert {(s.patience, s.min_delta, s.keep_checkpoints) for s in specs} == {(3, 5.0, 2)}
+    assert all(s.eval_every_steps == 300 for s in specs), "a sweep always evaluates"
+
+
+def test_the_command_line_sets_early_stopping_for_a_sweep() -> None:
+    from dojo_client.cli import build_parser, sweep_from_args
+
+    argv = ["sweep", "sac", "Pendulum-v1", "--steps", "3000", "--set", "learning_rate=1e-3,3e-4",
+            "--patience", "4", "--min-delta", "2.5", "--keep-checkpoints", "1"]  # fmt: skip
+    sweep = sweep_from_args(build_parser().parse_args(argv))
+    assert (sweep.patience, sweep.min_delta, sweep.keep_checkpoints) == (4, 2.5, 1)
+    unset = sweep_from_args(build_parser().parse_args(argv[:7]))
+    assert (unset.patience, unset.min_delta, unset.keep_checkpoints) == (0, 0.0, 0)

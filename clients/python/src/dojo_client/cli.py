@@ -173,9 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--steps", type=int, default=None, help="new budget in env steps")
     score = u.add_mutually_exclusive_group()
     score.add_argument("--stop-score", type=float, default=None, help="new stop score")
-    score.add_argument(
-        "--clear-stop-score", action="store_true", help="remove the stop score"
-    )
+    score.add_argument("--clear-stop-score", action="store_true", help="remove the stop score")
     u.add_argument("--eval-every", type=int, default=None, help="evaluate every N steps (0: never)")
     u.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation")
     u.add_argument(
@@ -247,26 +245,27 @@ def _add_job_options(p: argparse.ArgumentParser, *, sweep: bool) -> None:
         "--eval-episodes", type=int, default=None if sweep else 0,
         help="episodes per evaluation (default the server's 5)",
     )  # fmt: skip
+    p.add_argument(
+        "--patience", type=int, default=None if sweep else 0,
+        help="early stopping: end after N evaluations without improvement"
+        + ("" if sweep else " (needs --eval-every)"),
+    )  # fmt: skip
+    p.add_argument(
+        "--min-delta", type=float, default=None if sweep else 0.0,
+        help="with --patience: the improvement of the evaluation mean that counts (default 0)",
+    )  # fmt: skip
+    p.add_argument(
+        "--keep-checkpoints", type=int, default=None if sweep else 0, metavar="N",
+        help="keep the latest N checkpoints plus the best (default: only the latest)",
+    )  # fmt: skip
     if sweep:
         return
     p.add_argument(
         "--checkpoint-every", type=int, default=0, help="checkpoint every N steps (0: 10000)"
     )
     p.add_argument(
-        "--patience", type=int, default=0,
-        help="early stopping: end after N evaluations without improvement (needs --eval-every)",
-    )  # fmt: skip
-    p.add_argument(
-        "--min-delta", type=float, default=0.0,
-        help="with --patience: the improvement of the evaluation mean that counts (default 0)",
-    )  # fmt: skip
-    p.add_argument(
         "--patience-warmup", type=int, default=0, metavar="N",
         help="with --patience: the first N evaluations never count against it",
-    )  # fmt: skip
-    p.add_argument(
-        "--keep-checkpoints", type=int, default=0, metavar="N",
-        help="keep the latest N checkpoints plus the best (default: only the latest)",
     )  # fmt: skip
 
 
@@ -376,6 +375,8 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
         "algo": args.algo, "env": args.env, "steps": args.steps, "name": args.name,
         "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
         "stop_score": args.stop_score, "random": args.random, "sweep_seed": args.sweep_seed,
+        "patience": args.patience, "min_delta": args.min_delta,
+        "keep_checkpoints": args.keep_checkpoints,
     }  # fmt: skip
     data.update({key: value for key, value in options.items() if value is not None})
     if args.seeds is not None:

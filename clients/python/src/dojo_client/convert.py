@@ -22,8 +22,8 @@ from .types import (
     JobSpec,
     JobState,
     Parameter,
-    Space,
     SettingChange,
+    Space,
     StateChangeEvent,
     UpdateEvent,
 )

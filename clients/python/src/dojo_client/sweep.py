@@ -48,7 +48,8 @@ SWEEP_LABELS = ("sweep", "config", "seed")
 #: The keys a sweep file may have (the `Sweep` fields).
 FILE_KEYS = (
     "name", "algo", "env", "steps", "seeds", "hyperparams", "env_params", "search", "random",
-    "sweep_seed", "eval_every", "eval_episodes", "stop_score", "labels",
+    "sweep_seed", "eval_every", "eval_episodes", "stop_score", "patience", "min_delta",
+    "keep_checkpoints", "labels",
 )  # fmt: skip
 
 
@@ -175,7 +176,10 @@ class Sweep:
     independently, from a generator seeded by `sweep_seed`. Every configuration runs once per
     seed in `seeds`. Runs are evaluated every `eval_every` steps (default a tenth of
     `steps`) on `eval_episodes` episodes (0: the server's 5); the last evaluation is the run's
-    score. `name` is the ``sweep`` label of every job (default ``sweep-<UTC time>``).
+    score. `patience` > 0 ends a run early after that many evaluations without an
+    improvement of more than `min_delta` (the server's early stopping; its last evaluation
+    still scores it), and `keep_checkpoints` N keeps each run's latest N checkpoints plus its
+    best. `name` is the ``sweep`` label of every job (default ``sweep-<UTC time>``).
     """
 
     algo: str
@@ -190,6 +194,9 @@ class Sweep:
     eval_every: int | None = None
     eval_episodes: int = 0
     stop_score: float | None = None
+    patience: int = 0
+    min_delta: float = 0.0
+    keep_checkpoints: int = 0
     name: str = field(default_factory=_default_name)
     labels: Mapping[str, str] = field(default_factory=dict)
 
@@ -220,6 +227,18 @@ class Sweep:
             isinstance(self.stop_score, bool) or not isinstance(self.stop_score, (int, float))
         ):
             raise SweepError(f"stop_score: a number, got {self.stop_score!r}")
+        for key in ("patience", "keep_checkpoints"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise SweepError(f"{key}: a whole number >= 0, got {value!r}")
+        if (
+            isinstance(self.min_delta, bool)
+            or not isinstance(self.min_delta, (int, float))
+            or not self.min_delta >= 0
+        ):
+            raise SweepError(f"min_delta: a number >= 0, got {self.min_delta!r}")
+        if self.min_delta and not self.patience:
+            raise SweepError("min_delta: only means something with patience > 0")
         if not isinstance(self.sweep_seed, int):
             raise SweepError(f"sweep_seed: a whole number, got {self.sweep_seed!r}")
         object.__setattr__(self, "seeds", tuple(_check_seeds(self.seeds)))
@@ -342,6 +361,9 @@ class Sweep:
             labels={**self.labels, "sweep": self.name, "config": str(index), "seed": str(seed)},
             eval_every_steps=self.eval_every_steps,
             eval_episodes=self.eval_episodes,
+            patience=self.patience,
+            min_delta=float(self.min_delta),
+            keep_checkpoints=self.keep_checkpoints,
         )
 
     # -- running ---------------------------------------------------------------------------
