@@ -783,6 +783,41 @@ mod tests {
     use super::*;
     use crate::algo::EpisodeMetrics;
 
+    /// A manager on `dir` with one slot.
+    fn one_slot_manager(dir: &std::path::Path) -> Manager {
+        let limits = Limits {
+            max_jobs: 1,
+            memory_bytes: 1 << 30,
+        };
+        Manager::open(dir, limits).expect("open")
+    }
+
+    /// A stored job in `state` for `reason` that has run for nothing yet; tests set the rest.
+    fn stored(state: JobState, reason: &str) -> JobRecord {
+        JobRecord {
+            id: 0,
+            spec: JobSpec::default(),
+            state,
+            reason: reason.into(),
+            config: serde_json::Value::Null,
+            memory_bytes: 0,
+            created_ms: 0,
+            started_ms: None,
+            ended_ms: None,
+            steps_done: 0,
+            episodes_done: 0,
+            mean_100: None,
+            best_return: None,
+            last_eval: None,
+            checkpoint_step: 0,
+            best_score: None,
+            request_id: None,
+            pending_changes: Vec::new(),
+            submitted_spec: None,
+            early_stop: EarlyStopState::default(),
+        }
+    }
+
     fn episode(n: u64) -> EventKind {
         EventKind::Episode(EpisodeMetrics {
             episode: n,
@@ -803,32 +838,13 @@ mod tests {
     #[test]
     fn a_paused_job_still_holding_its_slot_is_stopped_at_once() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let limits = Limits {
-            max_jobs: 1,
-            memory_bytes: 1 << 30,
-        };
-        let manager = Manager::open(dir.path(), limits).expect("open");
+        let manager = one_slot_manager(dir.path());
         let mut record = JobRecord {
-            id: 0,
-            spec: JobSpec::default(),
-            state: JobState::Paused,
-            reason: "paused by request at step 200".into(),
-            config: serde_json::Value::Null,
-            memory_bytes: 0,
-            created_ms: 0,
             started_ms: Some(0),
-            ended_ms: None,
             steps_done: 200,
             episodes_done: 1,
-            mean_100: None,
-            best_return: None,
-            last_eval: None,
             checkpoint_step: 200,
-            best_score: None,
-            request_id: None,
-            pending_changes: Vec::new(),
-            submitted_spec: None,
-            early_stop: EarlyStopState::default(),
+            ..stored(JobState::Paused, "paused by request at step 200")
         };
         let paused = Event {
             seq: 1,
@@ -860,32 +876,14 @@ mod tests {
     #[test]
     fn find_checkpoint_picks_the_latest_the_best_or_a_step() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let limits = Limits {
-            max_jobs: 1,
-            memory_bytes: 1 << 30,
-        };
-        let manager = Manager::open(dir.path(), limits).expect("open");
+        let manager = one_slot_manager(dir.path());
         let mut record = JobRecord {
-            id: 0,
-            spec: JobSpec::default(),
-            state: JobState::Stopped,
-            reason: "stopped by request".into(),
-            config: serde_json::Value::Null,
-            memory_bytes: 0,
-            created_ms: 0,
             started_ms: Some(0),
             ended_ms: Some(0),
             steps_done: 3000,
             episodes_done: 15,
-            mean_100: None,
-            best_return: None,
-            last_eval: None,
             checkpoint_step: 3000,
-            best_score: None,
-            request_id: None,
-            pending_changes: Vec::new(),
-            submitted_spec: None,
-            early_stop: EarlyStopState::default(),
+            ..stored(JobState::Stopped, "stopped by request")
         };
         let first = Event {
             seq: 1,
@@ -972,33 +970,8 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn lagging_and_idle_readers_catch_up_from_the_store_without_blocking_the_writer() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let limits = Limits {
-            max_jobs: 1,
-            memory_bytes: 1 << 30,
-        };
-        let manager = Manager::open(dir.path(), limits).expect("open");
-        let mut record = JobRecord {
-            id: 0,
-            spec: JobSpec::default(),
-            state: JobState::Running,
-            reason: String::new(),
-            config: serde_json::Value::Null,
-            memory_bytes: 0,
-            created_ms: 0,
-            started_ms: None,
-            ended_ms: None,
-            steps_done: 0,
-            episodes_done: 0,
-            mean_100: None,
-            best_return: None,
-            last_eval: None,
-            checkpoint_step: 0,
-            best_score: None,
-            request_id: None,
-            pending_changes: Vec::new(),
-            submitted_spec: None,
-            early_stop: EarlyStopState::default(),
-        };
+        let manager = one_slot_manager(dir.path());
+        let mut record = stored(JobState::Running, "");
         let started = Event {
             seq: 1,
             time_ms: 0,

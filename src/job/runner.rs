@@ -392,7 +392,10 @@ fn run_job(
         if !pending.is_empty() {
             // Checkpointed with the change before it is recorded: a restart from here
             // continues with it, as the history says.
-            force_checkpoint(shared, job, &*learner, &mut seen, &mut best_dirty, keep)?;
+            let forced = write_checkpoint(shared, job, &*learner, &seen, &mut best_dirty, true)?;
+            if let Some(written) = forced {
+                record_checkpoint(shared, job, written, &mut seen, keep)?;
+            }
             let kind = EventKind::Update {
                 total_steps: t,
                 changes: pending,
@@ -636,22 +639,6 @@ fn checkpoint(
     keep: Retention,
 ) -> Result<(), JobError> {
     match write_checkpoint(shared, job, learner, seen, best_dirty, false)? {
-        Some(written) => record_checkpoint(shared, job, written, seen, keep),
-        None => Ok(()),
-    }
-}
-
-/// [`checkpoint`], also at the step of the last one: after an update, whose settings the
-/// checkpoint at that step does not hold.
-fn force_checkpoint(
-    shared: &Shared,
-    job: &JobHandle,
-    learner: &dyn Learner,
-    seen: &mut Recorded,
-    best_dirty: &mut bool,
-    keep: Retention,
-) -> Result<(), JobError> {
-    match write_checkpoint(shared, job, learner, seen, best_dirty, true)? {
         Some(written) => record_checkpoint(shared, job, written, seen, keep),
         None => Ok(()),
     }
