@@ -19,10 +19,6 @@ type Client = pb::dojo_service_client::DojoServiceClient<Channel>;
 /// An improvement no Pendulum return can make (returns are within [-16.3 * 200, 0]).
 const UNBEATABLE: f64 = 1e9;
 
-fn is(job: &pb::Job, state: pb::JobState) -> bool {
-    job.state == state as i32
-}
-
 fn ended(job: &pb::Job) -> bool {
     [
         pb::JobState::Succeeded,

@@ -28,10 +28,6 @@ async fn stop(client: &mut Client, id: &str) -> Result<pb::Job, tonic::Status> {
     client.stop_job(request).await.map(|r| r.into_inner())
 }
 
-fn is(job: &pb::Job, state: pb::JobState) -> bool {
-    job.state == state as i32
-}
-
 /// The state changes of a job's history, as (state, reason).
 fn state_changes(events: &[pb::MetricEvent]) -> Vec<(i32, String)> {
     events

@@ -18,12 +18,8 @@ use tonic::Code;
 /// loaded CI machine.
 const STOP_BOUND: Duration = Duration::from_secs(4);
 
-fn is_state(job: &pb::Job, state: pb::JobState) -> bool {
-    job.state == state as i32
-}
-
 fn ended(job: &pb::Job) -> bool {
-    !is_state(job, pb::JobState::Pending) && !is_state(job, pb::JobState::Running)
+    !is(job, pb::JobState::Pending) && !is(job, pb::JobState::Running)
 }
 
 fn evaluation_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
@@ -105,7 +101,7 @@ async fn a_ppo_job_evaluates_and_checkpoints_whenever_a_unit_crosses_the_cadence
         [12_288, 20_480, 32_768, 40_960, 45_056]
     );
     let job = state(&mut client, &id).await;
-    assert!(is_state(&job, pb::JobState::Succeeded), "{job:?}");
+    assert!(is(&job, pb::JobState::Succeeded), "{job:?}");
     assert_eq!(job.last_evaluation.map(|e| e.total_steps), Some(40_960));
 }
 
@@ -128,7 +124,7 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
     );
     let id = start(&mut client, spec.clone()).await;
     wait_for(&mut client, &id, Duration::from_secs(30), |j| {
-        is_state(j, pb::JobState::Running)
+        is(j, pb::JobState::Running)
     })
     .await;
     // Well past building the learner (milliseconds, or a second on a loaded machine), well
@@ -136,7 +132,7 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
     tokio::time::sleep(Duration::from_secs(3)).await;
     let (job, took) = stop_timed(&mut client, &id).await;
     println!("stop inside a long PPO unit took {took:?}");
-    assert!(is_state(&job, pb::JobState::Stopped), "{job:?}");
+    assert!(is(&job, pb::JobState::Stopped), "{job:?}");
     assert!(took < STOP_BOUND, "StopJob took {took:?}");
     assert!(job.reason.contains("abandoned"), "{}", job.reason);
     assert_eq!(job.steps_done, 0, "the unit never finished");
@@ -154,7 +150,7 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
     // SIGTERM during such a unit: the server exits within the bound, and the job resumes.
     let second = start(&mut client, spec).await;
     wait_for(&mut client, &second, Duration::from_secs(30), |j| {
-        is_state(j, pb::JobState::Running)
+        is(j, pb::JobState::Running)
     })
     .await;
     tokio::time::sleep(Duration::from_secs(3)).await;
@@ -170,12 +166,12 @@ async fn stop_and_sigterm_reach_inside_a_long_ppo_unit() {
     // Until its runner records the restart, the job shows the RUNNING record it was stored
     // with ("started"): wait for the runner's own.
     let job = wait_for(&mut client, &second, Duration::from_secs(30), |j| {
-        is_state(j, pb::JobState::Running) && j.reason != "started"
+        is(j, pb::JobState::Running) && j.reason != "started"
     })
     .await;
     assert!(job.reason.contains("restarted"), "{}", job.reason);
     let (job, took) = stop_timed(&mut client, &second).await;
-    assert!(is_state(&job, pb::JobState::Stopped) && took < STOP_BOUND);
+    assert!(is(&job, pb::JobState::Stopped) && took < STOP_BOUND);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -190,7 +186,7 @@ async fn a_stop_while_a_wide_learner_is_built_ends_the_job_within_the_bound() {
     tokio::time::sleep(Duration::from_millis(50)).await;
     let (job, took) = stop_timed(&mut client, &id).await;
     println!("stop while building a wide learner took {took:?}");
-    assert!(is_state(&job, pb::JobState::Stopped), "{job:?}");
+    assert!(is(&job, pb::JobState::Stopped), "{job:?}");
     assert!(took < STOP_BOUND, "StopJob took {took:?}");
     assert!(job.reason.contains("being built"), "{}", job.reason);
     // It never had a policy, and says so.
@@ -230,7 +226,7 @@ async fn a_stop_during_a_long_evaluation_checkpoints_the_untouched_learner() {
     tokio::time::sleep(Duration::from_millis(200)).await;
     let (job, took) = stop_timed(&mut client, &id).await;
     println!("stop during a long evaluation took {took:?}");
-    assert!(is_state(&job, pb::JobState::Stopped), "{job:?}");
+    assert!(is(&job, pb::JobState::Stopped), "{job:?}");
     assert!(took < STOP_BOUND, "StopJob took {took:?}");
     assert_eq!(job.reason, "stopped by request");
     // The evaluation was abandoned; the learner it left untouched is the checkpoint.
@@ -447,7 +443,7 @@ async fn a_full_disk_fails_the_running_job_at_once_and_records_it_when_space_ret
 
     // In memory and in the open stream: FAILED at once, INTERNAL naming the store.
     let job = wait_for(&mut client, &id, Duration::from_secs(30), ended).await;
-    assert!(is_state(&job, pb::JobState::Failed), "{job:?}");
+    assert!(is(&job, pb::JobState::Failed), "{job:?}");
     assert!(job.reason.contains("store"), "{}", job.reason);
     let end = tokio::time::timeout(Duration::from_secs(10), async {
         loop {
@@ -494,7 +490,7 @@ async fn a_full_disk_fails_the_running_job_at_once_and_records_it_when_space_ret
     let server = Server::start(&data, &[]);
     let mut client = server.client().await;
     let job = state(&mut client, &id).await;
-    assert!(is_state(&job, pb::JobState::Failed), "{job:?}");
+    assert!(is(&job, pb::JobState::Failed), "{job:?}");
     let events = stream_all(&mut client, &id, 0).await;
     assert!(!events.is_empty());
     let refused = client

@@ -35,10 +35,6 @@ fn set(id: &str, hyperparams: &[(&str, prost_types::Value)]) -> pb::UpdateJobReq
     }
 }
 
-fn is(job: &pb::Job, state: pb::JobState) -> bool {
-    job.state == state as i32
-}
-
 /// A resolved hyperparameter of `job`.
 fn resolved(job: &pb::Job, name: &str) -> Kind {
     job.resolved_hyperparams

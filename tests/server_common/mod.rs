@@ -172,6 +172,11 @@ pub async fn try_stream_all(
     Ok(out)
 }
 
+/// Whether `job` is in `state`.
+pub fn is(job: &pb::Job, state: pb::JobState) -> bool {
+    job.state == state as i32
+}
+
 /// The episode events among `events`.
 pub fn episodes(events: &[pb::MetricEvent]) -> Vec<pb::EpisodeEvent> {
     events
