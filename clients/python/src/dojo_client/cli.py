@@ -31,6 +31,7 @@ from .types import (
     CheckpointEvent,
     EpisodeEvent,
     EvaluationEvent,
+    InitFrom,
     Job,
     JobState,
     StateChangeEvent,
@@ -72,6 +73,14 @@ def parse_choices(text: str) -> tuple[str, list[Any]]:
     except json.JSONDecodeError:
         values = [_json_or_text(part) for part in raw.split(",")]
     return key.strip(), values
+
+
+def parse_init_from(text: str) -> InitFrom:
+    """``JOB``, ``JOB@latest``, ``JOB@best`` or ``JOB@STEP``, as `--init-from` takes it."""
+    try:
+        return InitFrom.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def parse_label(text: str) -> tuple[str, str]:
@@ -266,6 +275,15 @@ def _add_job_options(p: argparse.ArgumentParser, *, sweep: bool) -> None:
     p.add_argument(
         "--patience-warmup", type=int, default=0, metavar="N",
         help="with --patience: the first N evaluations never count against it",
+    )  # fmt: skip
+    p.add_argument(
+        "--init-from", type=parse_init_from, default=None, metavar="JOB[@latest|@best|@STEP]",
+        help="start from a kept checkpoint of another job of this server (default its latest); "
+        "--steps counts from that job's start",
+    )  # fmt: skip
+    p.add_argument(
+        "--init-replay-buffer", action="store_true",
+        help="with --init-from: also take that job's replay buffer",
     )  # fmt: skip
 
 
@@ -476,6 +494,15 @@ def sweep_command(args: argparse.Namespace, out: TextIO) -> int:
             c.close()
 
 
+def init_from_args(args: argparse.Namespace) -> InitFrom | None:
+    """The `start` command's --init-from with --init-replay-buffer, or None."""
+    if args.init_from is None:
+        if args.init_replay_buffer:
+            raise ValueError("--init-replay-buffer needs --init-from")
+        return None
+    return dataclasses.replace(args.init_from, replay_buffer=args.init_replay_buffer)
+
+
 def _read_ca(args: argparse.Namespace) -> bytes | None:
     """The --ca-cert file's bytes, if given."""
     if not args.ca_cert:
@@ -511,9 +538,12 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 min_delta=args.min_delta,
                 patience_warmup_evals=args.patience_warmup,
                 keep_checkpoints=args.keep_checkpoints,
+                init_from=init_from_args(args),
             )
+            origin = f" from {job.spec.init_from.job_id} at step {job.init_from_step}"
             print(
-                f"started {job.job_id} ({job.state.value}): {job.spec.algo} on {job.spec.env}",
+                f"started {job.job_id} ({job.state.value}): {job.spec.algo} on {job.spec.env}"
+                + (origin if job.spec.init_from else ""),
                 file=out,
             )
             print(job.job_id, file=out)

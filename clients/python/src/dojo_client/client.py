@@ -23,6 +23,7 @@ from .types import (
     EpisodeEvent,
     Event,
     ExportedPolicy,
+    InitFrom,
     Job,
     JobSpec,
     JobState,
@@ -137,6 +138,7 @@ class Client:
         min_delta: float = 0.0,
         patience_warmup_evals: int = 0,
         keep_checkpoints: int = 0,
+        init_from: InitFrom | str | None = None,
         request_id: str | None = None,
         retry_for: float = 10.0,
     ) -> Job:
@@ -156,6 +158,15 @@ class Client:
         improving evaluation's) by more than `min_delta`; the first `patience_warmup_evals`
         evaluations never count. `keep_checkpoints` keeps the latest that many checkpoints
         plus the best (0: only the latest); see `list_checkpoints`.
+
+        `init_from` starts from a kept checkpoint of another job of this server instead of
+        fresh networks: an `InitFrom` (``InitFrom("job-3", 20_000, replay_buffer=True)``) or a
+        job id (``"job-3"``, its latest checkpoint; ``"job-3@best"``, ``"job-3@20000"``). The
+        job takes the source's networks, optimiser state, normalisation and step and episode
+        counts, so `steps` counts from the source's start and must exceed the checkpoint's
+        step; its hyperparameters, environment parameters and seed are its own. It continues
+        a finished job for more steps, or forks one with changed hyperparameters (the exploit
+        of population-based training). `Job.init_from_step` is the step it started from.
         `request_id` and `retry_for` are as in `submit`.
         """
         spec = JobSpec(
@@ -175,6 +186,7 @@ class Client:
             min_delta=min_delta,
             patience_warmup_evals=patience_warmup_evals,
             keep_checkpoints=keep_checkpoints,
+            init_from=None if init_from is None else convert.init_from(init_from),
         )
         return self.submit(spec, request_id=request_id, retry_for=retry_for)
 

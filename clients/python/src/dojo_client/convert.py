@@ -18,6 +18,7 @@ from .types import (
     EpisodeEvent,
     EvaluationEvent,
     Event,
+    InitFrom,
     Job,
     JobSpec,
     JobState,
@@ -75,6 +76,47 @@ def policy_to_proto(policy: str) -> pb.PolicyChoice:
         return _POLICIES[policy.lower()]
     except (KeyError, AttributeError):
         raise ValueError(f"policy must be 'current' or 'best', not {policy!r}") from None
+
+
+_SELECTORS: dict[str, pb.CheckpointSelector] = {
+    "latest": pb.CHECKPOINT_SELECTOR_LATEST,
+    "best": pb.CHECKPOINT_SELECTOR_BEST,
+}
+
+
+def init_from(value: InitFrom | str) -> InitFrom:
+    """An InitFrom as given to `Client.start_job`: itself, or a job id (its latest checkpoint)
+    written as `InitFrom.parse` reads it (``"job-3"``, ``"job-3@best"``, ``"job-3@20000"``)."""
+    if isinstance(value, InitFrom):
+        return value
+    if isinstance(value, str):
+        return InitFrom.parse(value)
+    raise TypeError(f"init_from must be an InitFrom or a job id string, not {value!r}")
+
+
+def init_from_to_proto(value: InitFrom) -> pb.InitFrom:
+    """The proto InitFrom for an InitFrom."""
+    msg = pb.InitFrom(job_id=value.job_id, replay_buffer=value.replay_buffer)
+    if isinstance(value.checkpoint, int):
+        msg.checkpoint = pb.CHECKPOINT_SELECTOR_STEP
+        msg.step = value.checkpoint
+    else:
+        msg.checkpoint = _SELECTORS[value.checkpoint]
+    return msg
+
+
+def init_from_from_proto(msg: pb.InitFrom) -> InitFrom:
+    """The InitFrom for a proto one (an unspecified selector is the latest)."""
+    checkpoint: str | int
+    if msg.checkpoint == pb.CHECKPOINT_SELECTOR_STEP:
+        checkpoint = msg.step
+    elif msg.checkpoint == pb.CHECKPOINT_SELECTOR_BEST:
+        checkpoint = "best"
+    elif msg.checkpoint in (pb.CHECKPOINT_SELECTOR_LATEST, pb.CHECKPOINT_SELECTOR_UNSPECIFIED):
+        checkpoint = "latest"
+    else:
+        raise ValueError(f"unknown checkpoint selector {msg.checkpoint} from the server")
+    return InitFrom(msg.job_id, checkpoint, msg.replay_buffer)
 
 
 def to_value(value: Any) -> struct_pb2.Value:
@@ -139,6 +181,8 @@ def spec_to_proto(spec: JobSpec) -> pb.JobSpec:
         msg.env_params[key].CopyFrom(to_value(value))
     if spec.stop_score is not None:
         msg.stop_score = float(spec.stop_score)
+    if spec.init_from is not None:
+        msg.init_from.CopyFrom(init_from_to_proto(spec.init_from))
     return msg
 
 
@@ -161,6 +205,7 @@ def spec_from_proto(msg: pb.JobSpec) -> JobSpec:
         min_delta=msg.min_delta,
         patience_warmup_evals=msg.patience_warmup_evals,
         keep_checkpoints=msg.keep_checkpoints,
+        init_from=init_from_from_proto(msg.init_from) if msg.HasField("init_from") else None,
     )
 
 
@@ -224,6 +269,7 @@ def job(msg: pb.Job) -> Job:
         started_at=timestamp(msg.started_at, msg.HasField("started_at")),
         ended_at=timestamp(msg.ended_at, msg.HasField("ended_at")),
         early_stop=early_stop(msg.early_stop) if msg.HasField("early_stop") else None,
+        init_from_step=msg.init_from_step,
     )
 
 

@@ -27,6 +27,57 @@ class JobState(str, enum.Enum):
         return self.value
 
 
+#: The checkpoints `InitFrom.checkpoint` can name besides a step.
+CHECKPOINT_NAMES = ("latest", "best")
+
+
+@dataclass(frozen=True)
+class InitFrom:
+    """Where a new job starts from: a kept checkpoint of another job of the same server.
+
+    The new job takes the source's networks, optimiser states, observation normalisation and
+    step and episode counts (with `replay_buffer`, also its replay buffer); its
+    hyperparameters, environment parameters, seed and budget are its own. `checkpoint` is
+    ``"latest"``, ``"best"`` (needs the source's ``keep_checkpoints``) or the step of a kept
+    checkpoint (see `Client.list_checkpoints`).
+    """
+
+    job_id: str
+    checkpoint: str | int = "latest"
+    replay_buffer: bool = False
+    """Also take the replay buffer (off-policy algorithms; the buffer_size must be the same)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.job_id, str) or not self.job_id:
+            raise ValueError(
+                f"init_from: job_id must be a job id like 'job-1', not {self.job_id!r}"
+            )
+        c = self.checkpoint
+        if isinstance(c, bool) or not (c in CHECKPOINT_NAMES or (isinstance(c, int) and c > 0)):
+            raise ValueError(
+                "init_from: checkpoint must be 'latest', 'best' or the step of a kept "
+                f"checkpoint (a whole number > 0), not {c!r}"
+            )
+
+    @classmethod
+    def parse(cls, text: str, replay_buffer: bool = False) -> "InitFrom":
+        """``JOB``, ``JOB@latest``, ``JOB@best`` or ``JOB@STEP`` (``job-3@20000``)."""
+        hint = "write JOB, JOB@latest, JOB@best or JOB@STEP"
+        job_id, sep, which = text.strip().partition("@")
+        if sep and not which:
+            raise ValueError(f"init_from: {text!r} names no checkpoint after '@' ({hint})")
+        checkpoint: str | int = "latest"
+        if which:
+            checkpoint = int(which) if which.isdigit() else which.lower()
+        try:
+            return cls(job_id, checkpoint, replay_buffer)
+        except ValueError as e:
+            raise ValueError(f"{e} (in {text!r}; {hint})") from None
+
+    def __str__(self) -> str:
+        return f"{self.job_id}@{self.checkpoint}"
+
+
 @dataclass(frozen=True)
 class JobSpec:
     """What a job trains, as submitted (`env_params` and `hyperparams` are overrides only)."""
@@ -52,6 +103,8 @@ class JobSpec:
     """Evaluations at the start that never count against `patience`."""
     keep_checkpoints: int = 0
     """Keep the latest this many checkpoints plus the best (0: only the latest)."""
+    init_from: InitFrom | None = None
+    """Start from a checkpoint of another job of the server (None: fresh networks)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +170,8 @@ class Job:
     ended_at: datetime | None
     early_stop: EarlyStopProgress | None = None
     """Early stopping's count, when the spec has `patience`."""
+    init_from_step: int = 0
+    """With `spec.init_from`: the step of the checkpoint the job started from (0 otherwise)."""
 
     @property
     def ended(self) -> bool:
