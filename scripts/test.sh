@@ -26,15 +26,17 @@ fi
 echo "== cargo test --release"
 cargo test --workspace --release -- --show-output
 
-echo "== Python client: pip install ./clients/python[test] into .venv, pytest against a real dojo serve"
+echo "== Python client: pip install ./clients/python[test,ray] into .venv, pytest against a real dojo serve"
 python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
     || { echo "ERROR: the Python client needs Python 3.10 or newer"; exit 1; }
 [ -x .venv/bin/python ] || python3 -m venv .venv
 # The tests start the release binary ($CARGO_TARGET_DIR or target/, release/dojo).
 cargo build --release --bin dojo
-.venv/bin/pip install --quiet "./clients/python[test]"  # always rebuilds the local package
+# The `ray` extra (Ray Tune and Optuna, about 670 MB) is for tests/test_tune.py, which would
+# skip without it; DOJO_REQUIRE_RAY makes a missing Ray fail here instead.
+.venv/bin/pip install --quiet "./clients/python[test,ray]"  # always rebuilds the local package
 set +e
-(cd clients/python && ../../.venv/bin/python -m pytest -q -p no:cacheprovider tests)
+(cd clients/python && DOJO_REQUIRE_RAY=1 ../../.venv/bin/python -m pytest -q -p no:cacheprovider tests)
 pytest_status=$?
 set -e
 if [ "$pytest_status" -eq 5 ]; then
