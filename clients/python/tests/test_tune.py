@@ -9,6 +9,7 @@ scripts/test.sh installs it and sets DOJO_REQUIRE_RAY=1, which turns the skip in
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Iterator
@@ -21,6 +22,7 @@ try:
     from ray.cluster_utils import Cluster
     from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
     from ray.tune.search.optuna import OptunaSearch
+    from ray.tune.trainable import trainable as trainable_module
 except ImportError as e:
     if os.environ.get("DOJO_REQUIRE_RAY"):
         raise
@@ -29,8 +31,8 @@ except ImportError as e:
         allow_module_level=True,
     )
 
-from dojo_client import Client, Job, JobState
-from dojo_client.tune import TRIAL_LABEL, best_trial, dojo_trainable
+from dojo_client import Client, InitFrom, Job, JobState
+from dojo_client.tune import CHECKPOINT_FILE, TRIAL_LABEL, best_trial, dojo_trainable
 
 from dojo_server import DojoServer
 from helpers import MEMORY_LIMIT_MB
@@ -160,9 +162,10 @@ def test_pbt_exploits_through_init_from_on_the_donors_server(
         trainable,
         param_space={"learning_rate": LEARNING_RATE},
         tune_config=tune.TuneConfig(
-            metric="eval_mean_return", mode="max", num_samples=2, scheduler=pbt
+            metric="eval_mean_return", mode="max", num_samples=2, scheduler=pbt, reuse_actors=True
         ),
         run_config=tune.RunConfig(storage_path=str(tmp_path), name="pbt", verbose=0),
+        # Tune resets a paused trial's actor for its restore: DojoTrainable.reset_config.
     )
     results = tuner.fit()
     assert not results.errors, results.errors
@@ -198,3 +201,62 @@ def test_pbt_exploits_through_init_from_on_the_donors_server(
         assert all(j.ended for _, j in mine), mine
     best = best_trial(results)
     assert best.trial_id in trials and "learning_rate=" in str(best)
+
+
+def test_the_factory_refuses_specs_no_trial_could_report_on() -> None:
+    with pytest.raises(ValueError, match="eval_every_steps must be > 0"):
+        dojo_trainable("sac", "Pendulum-v1", 1000, eval_every_steps=0)
+    with pytest.raises(ValueError, match="total_steps 400 is less than eval_every_steps 500"):
+        dojo_trainable("sac", "Pendulum-v1", 400, eval_every_steps=500)
+    with pytest.raises(ValueError, match="keep_checkpoints must be >= 1"):
+        dojo_trainable("sac", "Pendulum-v1", 1000, eval_every_steps=500, keep_checkpoints=0)
+    cls = dojo_trainable("td3", "Pendulum-v1", 1000, eval_every_steps=500, name="td3_pendulum")
+    assert cls.__name__ == "td3_pendulum" and cls.base_spec.checkpoint_every_steps == 500
+
+
+def test_restores_outside_tune_fork_supersede_and_end_at_the_budget(
+    servers: list[DojoServer], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The trainable driven by hand, as Tune's actor would: a trial restored by a new actor
+    while its old job still runs (a lost actor), and a restore of the budget's last result."""
+    monkeypatch.setattr(trainable_module, "DEFAULT_STORAGE_PATH", str(tmp_path / "logs"))
+    srv = servers[0]
+    cls = dojo_trainable(
+        "sac", "Pendulum-v1", 1500, eval_every_steps=500, eval_episodes=2,
+        hyperparams=TUNE_SAC, labels={"test": "direct"}, address=srv.address,
+    )  # fmt: skip
+    first = cls(config={"learning_rate": 1e-3, "seed": 4})
+    r1 = first.train()
+    assert (r1["steps"], r1["training_iteration"], r1["job_state"]) == (500, 1, "RUNNING")
+    saved = tmp_path / "at-500"
+    saved.mkdir()
+    first.save_checkpoint(str(saved))
+    record = json.loads((saved / CHECKPOINT_FILE).read_text())
+    assert (record["address"], record["job_id"], record["step"]) == (srv.address, r1["job_id"], 500)
+
+    second = cls(config={"learning_rate": 5e-4})  # the same trial ("default") on a new actor
+    second.load_checkpoint(str(saved))
+    with Client(srv.address) as c:
+        old = c.get_job(r1["job_id"])
+        assert old.state == JobState.STOPPED, old  # superseded by the fork
+        r2 = second.train()
+        assert r2["steps"] == 1000 and r2["job_id"] != r1["job_id"]
+        fork = c.get_job(r2["job_id"])
+        assert fork.spec.init_from == InitFrom(r1["job_id"], 500, replay_buffer=True)
+        assert fork.init_from_step == 500
+        assert fork.spec.seed == 0 and fork.spec.hyperparams["learning_rate"] == 5e-4
+        r3 = second.train()
+        assert r3["done"] and r3["steps"] == 1500 and r3["job_state"] == "SUCCEEDED"
+        at_budget = tmp_path / "at-1500"
+        at_budget.mkdir()
+        second.save_checkpoint(str(at_budget))
+
+        jobs = len(c.list_jobs(labels={"test": "direct"}))
+        third = cls(config={"learning_rate": 5e-4})
+        third.load_checkpoint(str(at_budget))
+        r4 = third.step()  # nothing left to train: the saved final result, done, no new job
+        assert r4["done"] and (r4["job_id"], r4["steps"]) == (r2["job_id"], 1500)
+        assert r4["eval_mean_return"] == r3["eval_mean_return"]
+        assert len(c.list_jobs(labels={"test": "direct"})) == jobs == 2
+    for t in (first, second, third):
+        t.stop()

@@ -43,6 +43,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Iterator, Mapping
@@ -89,8 +90,10 @@ class DojoTrainable(tune.Trainable):
 
     Use `dojo_trainable`, which returns a subclass with the class attributes set:
     `base_spec` (the job every trial starts from), `address` (None: ``$DOJO_ADDRESS`` of the
-    worker), `token` and `replay_buffer`. A trial's jobs are labelled ``tune_trial=<trial id>``
-    and named after the trial.
+    worker), `token` (None: ``$DOJO_TOKEN`` of the worker, if set) and `replay_buffer`. A
+    trial's jobs are labelled ``tune_trial=<trial id>`` and named after the trial. A job
+    trains on while Tune handles its result, so a pruned trial's job stops a little past the
+    step it reported.
 
     Results: ``eval_mean_return``, ``eval_std_return`` (and ``eval_success_rate`` on goal
     environments) of the evaluation the step waited for; ``steps`` (environment steps, also as
@@ -112,6 +115,7 @@ class DojoTrainable(tune.Trainable):
         if not hasattr(type(self), "base_spec"):
             raise TypeError("make the trainable with dojo_trainable(algo, env, ...)")
         self.home = self.address or default_address()
+        self._token = self.token or os.environ.get("DOJO_TOKEN") or None
         self._clients: dict[str, Client] = {}
         self._forget_job()
         self._checkpoint: dict[str, Any] | None = None  # what save_checkpoint writes
@@ -312,7 +316,7 @@ class DojoTrainable(tune.Trainable):
 
     def _client_for(self, address: str) -> Client:
         if address not in self._clients:
-            self._clients[address] = Client(address, token=self.token)
+            self._clients[address] = Client(address, token=self._token)
         return self._clients[address]
 
 
@@ -357,12 +361,14 @@ def dojo_trainable(
     evaluations old).
 
     `replay_buffer` (default on): a restored trial of an off-policy algorithm takes its
-    source's replay buffer too, so the fork continues that run, critic and the data it was
-    fitted on together, rather than pausing learning to refill `learning_starts` transitions
-    with the source's policy; the copy stays on the server. Turn it off to mutate
-    ``buffer_size``, which then must differ. `address` None means ``$DOJO_ADDRESS`` of the Ray
-    worker running the trial (else 127.0.0.1:50051); `token` is the servers' bearer token.
-    `name` is the trainable's, which Tune's trial names start with.
+    source's replay buffer too, so the fork continues that run, the critic with the data it
+    was fitted on, instead of stalling until a fresh buffer holds `learning_starts`
+    transitions; the copy stays on the server. Turn it off when the trials search over
+    ``buffer_size`` (taking a buffer needs the source's size).
+
+    `address` None means ``$DOJO_ADDRESS`` of the Ray worker running the trial (else
+    127.0.0.1:50051); `token`, the servers' bearer token, None means ``$DOJO_TOKEN`` of that
+    worker (none if unset). `name` is the trainable's, which Tune's trial names start with.
     """
     if eval_every_steps <= 0:
         raise ValueError("eval_every_steps must be > 0: each Tune iteration ends at an evaluation")
