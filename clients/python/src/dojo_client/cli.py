@@ -540,10 +540,11 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 keep_checkpoints=args.keep_checkpoints,
                 init_from=init_from_args(args),
             )
-            origin = f" from {job.spec.init_from.job_id} at step {job.init_from_step}"
+            source = job.spec.init_from
+            origin = f" from {source.job_id} at step {job.init_from_step}" if source else ""
             print(
                 f"started {job.job_id} ({job.state.value}): {job.spec.algo} on {job.spec.env}"
-                + (origin if job.spec.init_from else ""),
+                f"{origin}",
                 file=out,
             )
             print(job.job_id, file=out)
