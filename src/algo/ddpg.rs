@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::hyper::{self, Config, HyperParams, Schedule, Validator};
 use super::noise::NoiseType;
-use super::td3::{CHANGEABLE, Td3, Td3Config, visit_td3, zoo_preset};
+use super::td3::{CHANGEABLE, SHAPING, Td3, Td3Config, visit_td3, zoo_preset};
 use super::{LearnError, LearnerSpec};
 
 /// DDPG hyperparameters: TD3's fields with Stable-Baselines3's DDPG defaults.
@@ -34,6 +34,7 @@ impl Default for DdpgConfig {
 impl Config for DdpgConfig {
     const ALGO: &'static str = "ddpg";
     const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
+    const SHAPING: &'static [&'static str] = SHAPING;
 
     fn preset(env_id: &str) -> HyperParams {
         zoo_preset(env_id)

@@ -62,6 +62,13 @@ pub enum LearnError {
         /// Why.
         reason: String,
     },
+    /// A spec that cannot start from a checkpoint (StartJob's `init_from`): it differs from
+    /// the run that wrote it in something the checkpoint's state depends on.
+    #[error("cannot start from this checkpoint: {reason}")]
+    CannotInherit {
+        /// What differs, with both values.
+        reason: String,
+    },
     /// The environment layer refused something.
     #[error(transparent)]
     Env(#[from] dojo_envs::EnvError),

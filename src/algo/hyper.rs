@@ -44,6 +44,10 @@ pub trait Config: Serialize + DeserializeOwned + Default + Clone {
     /// other one shapes networks, buffers or the loop and is fixed for the run.
     const CHANGEABLE: &'static [&'static str];
 
+    /// The hyperparameters a job started from a checkpoint (StartJob's `init_from`) must
+    /// share with the run that wrote it: they shape the networks and statistics it takes.
+    const SHAPING: &'static [&'static str];
+
     /// The zoo preset for an environment id (empty when the zoo has none).
     fn preset(env_id: &str) -> HyperParams;
 

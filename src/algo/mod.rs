@@ -229,6 +229,122 @@ pub fn restore(bytes: &[u8]) -> Result<Box<dyn Learner>, LearnError> {
     })
 }
 
+/// What a job started from a checkpoint of a run of `algo` (StartJob's `init_from`) must
+/// share with that run: what shapes its networks and statistics, and with `replay_buffer`
+/// what shapes the buffer. Every other hyperparameter is the new job's own.
+pub fn shaping_hyperparameters(algo: Algo, replay_buffer: bool) -> Vec<&'static str> {
+    use hyper::Config;
+    let mut names = match algo {
+        Algo::Ddpg => ddpg::DdpgConfig::SHAPING,
+        Algo::Td3 => td3::Td3Config::SHAPING,
+        Algo::Sac => sac::SacConfig::SHAPING,
+        Algo::Ppo => ppo::PpoConfig::SHAPING,
+    }
+    .to_vec();
+    if replay_buffer {
+        names.extend_from_slice(off_policy::BUFFER_SHAPING);
+    }
+    names
+}
+
+/// Checks that a run of `spec` (resolved to `config`) can start from a checkpoint of a run
+/// of `source` (resolved to `source_config`): the same algorithm, observation and action
+/// sizes and goal structure, and the same [`shaping_hyperparameters`]. For refusing an
+/// `init_from` at submission, before the checkpoint is read; [`init_from`] checks the same.
+pub fn check_init_from(
+    source: &LearnerSpec,
+    source_config: &serde_json::Value,
+    spec: &LearnerSpec,
+    config: &serde_json::Value,
+    replay_buffer: bool,
+) -> Result<(), LearnError> {
+    let refuse = |reason: String| Err(LearnError::CannotInherit { reason });
+    if source.algo != spec.algo {
+        return refuse(format!(
+            "it was written by {}, and this spec's algorithm is {}",
+            source.algo, spec.algo
+        ));
+    }
+    if replay_buffer && spec.algo == Algo::Ppo {
+        return refuse("ppo has no replay buffer to take; leave replay_buffer unset".into());
+    }
+    let (from, to) = (
+        dojo_envs::spec(&source.env_id, &source.env_params)?,
+        dojo_envs::spec(&spec.env_id, &spec.env_params)?,
+    );
+    let sizes = |e: &dojo_envs::EnvSpec| {
+        (
+            e.observation_space.dim(),
+            e.action_space.dim(),
+            e.goal.is_some(),
+        )
+    };
+    if sizes(&from) != sizes(&to) {
+        let show = |(d, a, goal): (usize, usize, bool)| {
+            let goal = if goal { ", goal-conditioned" } else { "" };
+            format!("{d} observation and {a} action values{goal}")
+        };
+        return refuse(format!(
+            "its environment {} has {}, this spec's {} has {}",
+            source.env_id,
+            show(sizes(&from)),
+            spec.env_id,
+            show(sizes(&to))
+        ));
+    }
+    let shaping = shaping_hyperparameters(spec.algo, replay_buffer);
+    for name in &shaping {
+        let (was, is) = (&source_config[name], &config[name]);
+        if was != is {
+            return refuse(format!(
+                "its {name} is {was}, this spec's {is}; a job started from a checkpoint keeps \
+                 the source's {}",
+                shaping.join(", ")
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Builds a learner of `spec` that starts from another run's checkpoint `bytes` (StartJob's
+/// `init_from`): it takes the networks, optimiser states, observation statistics and step
+/// counts, and with `replay_buffer` the replay buffer, and is otherwise new (its spec's
+/// hyperparameters, environment and generators). [`LearnError::CannotInherit`] when the two
+/// runs differ in what that state depends on.
+pub fn init_from(
+    spec: LearnerSpec,
+    bytes: &[u8],
+    replay_buffer: bool,
+) -> Result<Box<dyn Learner>, LearnError> {
+    let state = crate::checkpoint::Checkpoint::from_bytes(bytes)?;
+    let source: LearnerSpec = state.meta("spec")?;
+    let source_config: serde_json::Value = state.meta("config")?;
+    let config = resolve(&spec)?.config;
+    check_init_from(&source, &source_config, &spec, &config, replay_buffer)?;
+    Ok(match spec.algo {
+        Algo::Ddpg => {
+            let mut learner = ddpg::build(spec)?;
+            learner.inherit(&state, replay_buffer)?;
+            Box::new(learner)
+        }
+        Algo::Td3 => {
+            let mut learner = td3::Td3::new(spec)?;
+            learner.inherit(&state, replay_buffer)?;
+            Box::new(learner)
+        }
+        Algo::Sac => {
+            let mut learner = sac::Sac::new(spec)?;
+            learner.inherit(&state, replay_buffer)?;
+            Box::new(learner)
+        }
+        Algo::Ppo => {
+            let mut learner = ppo::Ppo::new(spec)?;
+            learner.inherit(&state)?;
+            Box::new(learner)
+        }
+    })
+}
+
 /// An algorithm's defaults (Stable-Baselines3's) as a JSON object of hyperparameters.
 pub fn default_hyperparams(algo: Algo) -> serde_json::Value {
     let value = match algo {

@@ -23,6 +23,10 @@ use super::{Interrupt, LearnError, LearnerSpec};
 use crate::checkpoint::{Checkpoint, CheckpointWriter};
 use crate::nn::Mlp;
 
+/// What shapes the replay buffer and its hindsight index: a job started from a checkpoint
+/// with its buffer (`init_from`) shares these with the source.
+pub const BUFFER_SHAPING: &[&str] = &["buffer_size", "n_sampled_goal", "goal_selection_strategy"];
+
 /// The training-loop settings every off-policy algorithm has (SB3 names).
 #[derive(Debug, Clone, Copy)]
 pub struct LoopSettings {
@@ -92,6 +96,10 @@ struct Progress {
     recent_returns: VecDeque<f64>,
     /// `None` before the first episode (JSON has no -infinity).
     best_return: Option<f64>,
+    /// The step the replay buffer started filling at: 0, or for a run started from another's
+    /// checkpoint without its buffer, that checkpoint's step. `learning_starts` counts from it.
+    #[serde(default)]
+    buffer_start: u64,
 }
 
 /// The environment, the replay buffer and the bookkeeping of one off-policy run.
@@ -167,6 +175,7 @@ impl Collector {
                 episode_len: 0,
                 recent_returns: VecDeque::with_capacity(100),
                 best_return: None,
+                buffer_start: 0,
             },
             episode_started: Instant::now(),
         };
@@ -244,7 +253,13 @@ impl Collector {
 
     /// Whether actions should still be uniformly random (before `learning_starts`).
     pub fn warming_up(&self) -> bool {
-        self.progress.total_steps < self.settings.learning_starts
+        self.steps_in_buffer() < self.settings.learning_starts
+    }
+
+    /// Steps since the replay buffer started filling (all of them but in a run started from
+    /// another's checkpoint without its buffer).
+    fn steps_in_buffer(&self) -> u64 {
+        self.progress.total_steps - self.progress.buffer_start
     }
 
     /// A uniformly random action in `[-1, 1]` (SB3 samples the action space, then scales).
@@ -328,7 +343,8 @@ impl Collector {
     /// every `train_freq` steps).
     pub fn should_train(&self) -> bool {
         let t = self.progress.total_steps;
-        t > self.settings.learning_starts && t.is_multiple_of(u64::from(self.settings.train_freq))
+        self.steps_in_buffer() > self.settings.learning_starts
+            && t.is_multiple_of(u64::from(self.settings.train_freq))
     }
 
     /// Gradient steps per round.
@@ -370,6 +386,34 @@ impl Collector {
         }
         if let Some(norm) = &self.normalizer {
             w.meta("collector.normalizer", norm)?;
+        }
+        Ok(())
+    }
+
+    /// Takes the step and episode counts and the observation statistics of checkpoint `c`
+    /// (and with `replay_buffer` its replay buffer and hindsight index) into this fresh
+    /// collector, for a run started from another's checkpoint: training goes on counting from
+    /// the source's step, while the episode in progress and the generator stay this run's.
+    /// Without the buffer, `learning_starts` counts from here, as the fresh buffer fills.
+    pub fn inherit(&mut self, c: &Checkpoint, replay_buffer: bool) -> Result<(), LearnError> {
+        let source: Progress = c.meta("collector.progress")?;
+        self.progress.total_steps = source.total_steps;
+        self.progress.episodes = source.episodes;
+        if replay_buffer {
+            self.buffer
+                .load(&c.meta("collector.buffer")?, "collector.buffer", c)?;
+            if let Some(her) = &mut self.her {
+                her.load("collector.her", c)?;
+            }
+            self.progress.buffer_start = source.buffer_start;
+        } else {
+            self.progress.buffer_start = source.total_steps;
+        }
+        if self.normalizer.is_some() {
+            // The source's statistics, then this run's first observation counted in them
+            // (it was counted in the fresh ones that these replace).
+            self.normalizer = Some(c.meta("collector.normalizer")?);
+            self.observed();
         }
         Ok(())
     }

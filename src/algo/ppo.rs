@@ -176,6 +176,9 @@ pub const CHANGEABLE: &[&str] = &[
 impl Config for PpoConfig {
     const ALGO: &'static str = "ppo";
     const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
+    // The activation does not shape the weights, but weights trained through one mean
+    // nothing through another.
+    const SHAPING: &'static [&'static str] = &["net_arch", "activation_fn"];
 
     /// rl-baselines3-zoo's PPO settings. The zoo's Pendulum entry also sets `use_sde`, which
     /// dojo does not implement; CartPole's is the discrete CartPole-v1 entry, used here for the
@@ -813,24 +816,7 @@ impl Ppo {
     pub fn restore(spec: LearnerSpec, c: &Checkpoint) -> Result<Self, LearnError> {
         let config: PpoConfig = c.meta("config")?;
         let mut learner = Self::with_config(spec, config)?;
-        c.f32_into("policy.params", &mut learner.policy.params_mut())?;
-        c.f32_into("log_std", &mut learner.log_std)?;
-        c.f32_into("value.params", &mut learner.value.params_mut())?;
-        learner.policy_opt = Adam::load(c, "policy_opt")?;
-        learner.log_std_opt = Adam::load(c, "log_std_opt")?;
-        learner.value_opt = Adam::load(c, "value_opt")?;
-        for (opt, n) in [
-            (&learner.policy_opt, learner.policy.num_params()),
-            (&learner.log_std_opt, learner.log_std.len()),
-            (&learner.value_opt, learner.value.num_params()),
-        ] {
-            if opt.num_params() != n {
-                return Err(LearnError::bad_checkpoint(format!(
-                    "optimiser state for {} parameters, the network has {n}",
-                    opt.num_params()
-                )));
-            }
-        }
+        learner.load_networks(c)?;
         learner.rng = c.meta("rng")?;
         learner.progress = c.meta("progress")?;
         // The environments carry on exactly where they were: physics, generators, episode
@@ -839,6 +825,43 @@ impl Ppo {
         learner.env.load_state(&hex_decode(&env_state)?)?;
         learner.obs.copy_from_slice(learner.env.observations());
         Ok(learner)
+    }
+
+    /// Takes the networks, their optimiser states, the adaptive KL coefficient and the step,
+    /// episode and update counts of checkpoint `c` into this fresh learner, for a job started
+    /// from another's checkpoint ([`crate::algo::init_from`] checked that the shapes agree).
+    /// The environments, generators and episode statistics are this run's own.
+    pub fn inherit(&mut self, c: &Checkpoint) -> Result<(), LearnError> {
+        self.load_networks(c)?;
+        let source: Progress = c.meta("progress")?;
+        self.progress.total_steps = source.total_steps;
+        self.progress.episodes = source.episodes;
+        self.progress.n_updates = source.n_updates;
+        self.progress.kl_beta = source.kl_beta;
+        Ok(())
+    }
+
+    /// The policy (mean network and log std), the value network and their optimiser states.
+    fn load_networks(&mut self, c: &Checkpoint) -> Result<(), LearnError> {
+        c.f32_into("policy.params", &mut self.policy.params_mut())?;
+        c.f32_into("log_std", &mut self.log_std)?;
+        c.f32_into("value.params", &mut self.value.params_mut())?;
+        self.policy_opt = Adam::load(c, "policy_opt")?;
+        self.log_std_opt = Adam::load(c, "log_std_opt")?;
+        self.value_opt = Adam::load(c, "value_opt")?;
+        for (opt, n) in [
+            (&self.policy_opt, self.policy.num_params()),
+            (&self.log_std_opt, self.log_std.len()),
+            (&self.value_opt, self.value.num_params()),
+        ] {
+            if opt.num_params() != n {
+                return Err(LearnError::bad_checkpoint(format!(
+                    "optimiser state for {} parameters, the network has {n}",
+                    opt.num_params()
+                )));
+            }
+        }
+        Ok(())
     }
 }
 

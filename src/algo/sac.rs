@@ -133,6 +133,7 @@ pub const CHANGEABLE: &[&str] = &["learning_rate", "tau", "ent_coef", "target_en
 impl Config for SacConfig {
     const ALGO: &'static str = "sac";
     const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
+    const SHAPING: &'static [&'static str] = &["net_arch", "use_value_network", "normalize"];
 
     /// A tuned coefficient is a trained parameter with its own optimiser state, so it can be
     /// neither set nor replaced by a fixed one mid-run (nor a fixed one by a tuned one).
@@ -645,11 +646,37 @@ impl Sac {
     pub fn restore(spec: LearnerSpec, c: &Checkpoint) -> Result<Self, LearnError> {
         let config: SacConfig = c.meta("config")?;
         let mut learner = Self::with_config(spec, config)?;
-        c.f32_into("actor.params", &mut learner.actor.params_mut())?;
-        for (i, (critic, target)) in learner
+        learner.load_networks(c)?;
+        learner.ent_coef_opt = Adam::load(c, "ent_coef_opt")?;
+        learner.log_ent_coef = c.meta("log_ent_coef")?;
+        learner.collector.restore(c)?;
+        Ok(learner)
+    }
+
+    /// Takes the networks, their optimiser states, the observation statistics and the step
+    /// counts of checkpoint `c` (and with `replay_buffer` its replay buffer) into this fresh
+    /// learner, for a job started from another's checkpoint ([`crate::algo::init_from`]
+    /// checked that the shapes agree). The entropy coefficient comes along when both runs tune
+    /// it; a fixed one, or a tuning that starts from its own initial value, is this spec's.
+    pub fn inherit(&mut self, c: &Checkpoint, replay_buffer: bool) -> Result<(), LearnError> {
+        self.load_networks(c)?;
+        let source: SacConfig = c.meta("config")?;
+        if let (EntCoef::Auto { .. }, EntCoef::Auto { .. }) =
+            (source.ent_coef, self.config.ent_coef)
+        {
+            self.ent_coef_opt = Adam::load(c, "ent_coef_opt")?;
+            self.log_ent_coef = c.meta("log_ent_coef")?;
+        }
+        self.collector.inherit(c, replay_buffer)
+    }
+
+    /// The trained networks (targets included) and their optimiser states.
+    fn load_networks(&mut self, c: &Checkpoint) -> Result<(), LearnError> {
+        c.f32_into("actor.params", &mut self.actor.params_mut())?;
+        for (i, (critic, target)) in self
             .critics
             .iter_mut()
-            .zip(&mut learner.critic_targets)
+            .zip(&mut self.critic_targets)
             .enumerate()
         {
             c.f32_into(&format!("critic{}.params", i + 1), &mut critic.params_mut())?;
@@ -658,19 +685,16 @@ impl Sac {
                 &mut target.params_mut(),
             )?;
         }
-        if let Some([v, vt]) = &mut learner.value {
+        if let Some([v, vt]) = &mut self.value {
             c.f32_into("value.params", &mut v.params_mut())?;
             c.f32_into("value_target.params", &mut vt.params_mut())?;
-            learner.value_opt = Some(Adam::load(c, "value_opt")?);
+            self.value_opt = Some(Adam::load(c, "value_opt")?);
         }
-        learner.actor_opt = Adam::load(c, "actor_opt")?;
-        learner.critic_opts = Adam::load_all(c, "critic_opts", 2)?
+        self.actor_opt = Adam::load(c, "actor_opt")?;
+        self.critic_opts = Adam::load_all(c, "critic_opts", 2)?
             .try_into()
             .map_err(|_| LearnError::bad_checkpoint("critic_opts: expected 2 states"))?;
-        learner.ent_coef_opt = Adam::load(c, "ent_coef_opt")?;
-        learner.log_ent_coef = c.meta("log_ent_coef")?;
-        learner.collector.restore(c)?;
-        Ok(learner)
+        Ok(())
     }
 }
 

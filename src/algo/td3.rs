@@ -127,6 +127,9 @@ pub fn zoo_preset(env_id: &str) -> HyperParams {
 /// targets' Polyak coefficient and the exploration noise's std.
 pub const CHANGEABLE: &[&str] = &["learning_rate", "tau", "noise_std"];
 
+/// What a TD3 or DDPG job started from a checkpoint shares with its source (`init_from`).
+pub const SHAPING: &[&str] = &["net_arch", "n_critics", "normalize"];
+
 /// What each field allows, shared by TD3 and DDPG (see [`Config::visit`]).
 pub fn visit_td3(c: &Td3Config, v: &mut Validator<'_>) {
     v.schedule("learning_rate", c.learning_rate, 1e-8, 1.0);
@@ -155,6 +158,7 @@ pub fn visit_td3(c: &Td3Config, v: &mut Validator<'_>) {
 impl Config for Td3Config {
     const ALGO: &'static str = "td3";
     const CHANGEABLE: &'static [&'static str] = CHANGEABLE;
+    const SHAPING: &'static [&'static str] = SHAPING;
 
     fn preset(env_id: &str) -> HyperParams {
         zoo_preset(env_id)
@@ -409,27 +413,41 @@ impl Td3 {
     pub fn restore(spec: LearnerSpec, c: &Checkpoint) -> Result<Self, LearnError> {
         let config: Td3Config = c.meta("config")?;
         let mut learner = Self::with_config(spec, config)?;
-        c.f32_into("actor.params", &mut learner.actor.params_mut())?;
-        c.f32_into(
-            "actor_target.params",
-            &mut learner.actor_target.params_mut(),
-        )?;
-        for (i, (critic, target)) in learner
+        learner.load_networks(c)?;
+        learner.noise = c.meta("noise")?;
+        learner.collector.restore(c)?;
+        Ok(learner)
+    }
+
+    /// Takes the networks, their optimiser states and update count, the observation
+    /// statistics and the step counts of checkpoint `c` (and with `replay_buffer` its replay
+    /// buffer) into this fresh learner, for a job started from another's checkpoint
+    /// ([`crate::algo::init_from`] checked that the shapes agree). The exploration noise's
+    /// state is this run's own.
+    pub fn inherit(&mut self, c: &Checkpoint, replay_buffer: bool) -> Result<(), LearnError> {
+        self.load_networks(c)?;
+        self.collector.inherit(c, replay_buffer)
+    }
+
+    /// The trained networks (targets included), their optimiser states, and the update count
+    /// the policy delay runs on.
+    fn load_networks(&mut self, c: &Checkpoint) -> Result<(), LearnError> {
+        c.f32_into("actor.params", &mut self.actor.params_mut())?;
+        c.f32_into("actor_target.params", &mut self.actor_target.params_mut())?;
+        for (i, (critic, target)) in self
             .critics
             .iter_mut()
-            .zip(&mut learner.critic_targets)
+            .zip(&mut self.critic_targets)
             .enumerate()
         {
             let (name, target_name) = critic_names(i);
             c.f32_into(&format!("{name}.params"), &mut critic.params_mut())?;
             c.f32_into(&format!("{target_name}.params"), &mut target.params_mut())?;
         }
-        learner.actor_opt = Adam::load(c, "actor_opt")?;
-        learner.critic_opts = Adam::load_all(c, "critic_opts", learner.critics.len())?;
-        learner.noise = c.meta("noise")?;
-        learner.n_updates = c.meta("n_updates")?;
-        learner.collector.restore(c)?;
-        Ok(learner)
+        self.actor_opt = Adam::load(c, "actor_opt")?;
+        self.critic_opts = Adam::load_all(c, "critic_opts", self.critics.len())?;
+        self.n_updates = c.meta("n_updates")?;
+        Ok(())
     }
 }
 

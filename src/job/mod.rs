@@ -27,7 +27,7 @@ use std::time::Duration;
 use rand::SeedableRng;
 use tokio::sync::watch;
 
-use crate::algo::noise::LearnRng;
+use crate::algo::{self, noise::LearnRng};
 
 pub use early_stop::{EarlyStop, EarlyStopState, ScoredStep};
 pub use error::JobError;
@@ -38,7 +38,7 @@ pub use policy_file::Snapshot;
 pub use retention::{CheckpointChoice, CheckpointInfo, Retention};
 pub use runner::{due, eval_seed};
 pub use spec::{
-    DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, JobChanges, JobRecord, JobSpec,
+    DEFAULT_CHECKPOINT_EVERY, DEFAULT_EVAL_EPISODES, InitFrom, JobChanges, JobRecord, JobSpec,
     MAX_KEEP_CHECKPOINTS, MAX_TOTAL_STEPS, Updated, Validated, apply_changes, check_names,
     parse_id, public_id, validate,
 };
@@ -167,6 +167,10 @@ impl Manager {
             spec::check_request_id(key)?;
         }
         let valid = validate(&spec)?;
+        let init = match &valid.spec.init_from {
+            Some(from) => Some(self.init_checkpoint(from, &valid)?),
+            None => None,
+        };
         let limit = self.shared.limits.memory_bytes;
         if valid.memory_bytes > limit {
             return Err(JobError::ResourceExhausted(format!(
@@ -217,6 +221,7 @@ impl Manager {
             pending_changes: Vec::new(),
             submitted_spec: None,
             early_stop: EarlyStopState::default(),
+            init_from_step: init.as_ref().map_or(0, |c| c.step),
         };
         let submitted = Event {
             seq: 1,
@@ -229,6 +234,17 @@ impl Manager {
         // The job and its first event in one transaction: a job is in the store with its
         // history, or not at all.
         let id = self.shared.store.insert_job(&mut record, &submitted)?;
+        if let Some(init) = &init
+            && let Err(e) = self.shared.store.keep_init_checkpoint(id, &init.path)
+        {
+            // The runner falls back to the source's file, which is there unless the source's
+            // retention removes it before this job starts.
+            eprintln!(
+                "dojo: {} could not keep its starting checkpoint ({e}); it will read {}",
+                public_id(id),
+                init.path.display()
+            );
+        }
         let job = Arc::new(JobHandle::new(record, submitted.seq));
         {
             // Known and queued at once: a StopJob never sees the job between the two.
@@ -246,6 +262,43 @@ impl Manager {
         drop(submissions);
         self.shared.schedule();
         Ok(job.record())
+    }
+
+    /// The checkpoint a job of `valid` starts from (its spec's `init_from`), checked against
+    /// the source job: NOT_FOUND without the job, FAILED_PRECONDITION when it does not keep
+    /// that checkpoint, INVALID_ARGUMENT when the spec cannot start from it or its budget
+    /// does not go past it. Blocking: see [`Manager::checkpoints`].
+    fn init_checkpoint(
+        &self,
+        from: &InitFrom,
+        valid: &Validated,
+    ) -> Result<CheckpointInfo, JobError> {
+        let source = self.shared.job(from.job)?.record();
+        let source_spec = validate(&source.spec)?.learner;
+        algo::check_init_from(
+            &source_spec,
+            &source.config,
+            &valid.learner,
+            &valid.config,
+            from.replay_buffer,
+        )
+        .map_err(|e| {
+            JobError::invalid("spec.init_from", format!("{}: {e}", public_id(from.job)))
+        })?;
+        let found = self.find_checkpoint(from.job, from.checkpoint)?;
+        if valid.spec.total_steps <= found.step {
+            return Err(JobError::invalid(
+                "spec.total_steps",
+                format!(
+                    "{} must exceed the step of the checkpoint it starts from ({} of {}): a job \
+                     started from a checkpoint counts its steps from the source's start",
+                    valid.spec.total_steps,
+                    found.step,
+                    public_id(from.job)
+                ),
+            ));
+        }
+        Ok(found)
     }
 
     /// A job's record.

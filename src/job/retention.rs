@@ -52,7 +52,8 @@ pub struct CheckpointInfo {
 }
 
 /// Which of a job's checkpoints (for a later `init_from`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum CheckpointChoice {
     /// The latest.
     Latest,

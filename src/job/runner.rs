@@ -12,9 +12,9 @@ use std::time::Duration;
 use crate::algo::{self, EpisodeMetrics, LearnError, Learner};
 
 use super::{
-    EventKind, JobError, JobHandle, JobSpec, JobState, Retention, STOP_GRACE, ScoredStep, Shared,
-    Snapshot, StopRequest, Which, handle::lock, now_ms, policy_file, policy_path, public_id,
-    retention, validate,
+    EventKind, InitFrom, JobError, JobHandle, JobRecord, JobSpec, JobState, Retention, STOP_GRACE,
+    ScoredStep, Shared, Snapshot, StopRequest, Store, Which, handle::lock, now_ms, policy_file,
+    policy_path, public_id, retention, validate,
 };
 
 /// How a run ended, short of an error.
@@ -174,6 +174,31 @@ pub fn eval_seed(seed: u64, t: u64) -> u64 {
     seed ^ t.rotate_left(32)
 }
 
+/// The checkpoint job `record` starts from (its spec's `init_from`) and its bytes: the copy
+/// kept at submission, else the source's own file, which is there unless its retention
+/// removed it before this job started.
+fn init_checkpoint(store: &Store, record: &JobRecord) -> Result<(InitFrom, Vec<u8>), JobError> {
+    let Some(from) = record.spec.init_from else {
+        return Err(JobError::Internal("init_checkpoint of a fresh job".into()));
+    };
+    let kept = store.init_path(record.id);
+    let source = store.checkpoint_path(from.job, record.init_from_step);
+    for path in [&kept, &source] {
+        match std::fs::read(path) {
+            Ok(bytes) => return Ok((from, bytes)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(JobError::io(path, e)),
+        }
+    }
+    Err(JobError::FailedPrecondition(format!(
+        "the checkpoint of {} at step {} that it starts from is gone: neither {} nor {} exists",
+        public_id(from.job),
+        record.init_from_step,
+        kept.display(),
+        source.display()
+    )))
+}
+
 /// The learner, made on a thread of its own.
 type Made = Result<Box<dyn Learner>, JobError>;
 
@@ -264,6 +289,24 @@ fn run_job(
             };
             (prepare(job, builder, restore)?, true)
         }
+        None if spec.init_from.is_some() => {
+            let (from, bytes) = init_checkpoint(store, &record)?;
+            let spec = valid.learner;
+            let build = move || -> Made {
+                algo::init_from(spec, &bytes, from.replay_buffer).map_err(|e| match e {
+                    LearnError::CannotInherit { .. } => e.into(),
+                    source => JobError::Restore {
+                        path: format!(
+                            "the checkpoint of {} at step {} it starts from",
+                            public_id(from.job),
+                            record.init_from_step
+                        ),
+                        source,
+                    },
+                })
+            };
+            (prepare(job, builder, build)?, false)
+        }
         None => {
             running(if record.started_ms.is_some() {
                 "restarted from the beginning (no checkpoint was written)".to_owned()
@@ -275,6 +318,10 @@ fn run_job(
             (prepare(job, builder, build)?, false)
         }
     };
+    // A job started from another's checkpoint first evaluates (when it has evaluations) and
+    // checkpoints the state it takes over, unless a run before a restart already did: its
+    // history starts with where it starts from, and it no longer needs the source's file.
+    let inherited = !restored && spec.init_from.is_some();
     let Some(mut learner) = made else {
         let while_building = (" while its learner was being built", "the build");
         return Ok(cut_short(job, while_building, record.checkpoint_step));
@@ -287,6 +334,36 @@ fn run_job(
             "resumed from checkpoint at step {}",
             learner.total_steps()
         ))?;
+    } else if let Some(from) = &spec.init_from {
+        let taken = if from.replay_buffer {
+            "networks, optimiser state and replay buffer"
+        } else {
+            "networks and optimiser state"
+        };
+        let how = format!(
+            "{} from the checkpoint of {} at step {} ({taken})",
+            if record.started_ms.is_some() {
+                "restarted"
+            } else {
+                "started"
+            },
+            public_id(from.job),
+            record.init_from_step
+        );
+        let (steps, episodes) = (learner.total_steps(), learner.episodes());
+        let reason = how.clone();
+        let kind = EventKind::State {
+            state: JobState::Running,
+            reason: how,
+        };
+        // The counts it takes over are its progress from the first moment on.
+        job.emit(store, kind, |r| {
+            r.state = JobState::Running;
+            r.reason = reason;
+            r.started_ms.get_or_insert(now_ms());
+            r.steps_done = steps;
+            r.episodes_done = episodes;
+        })?;
     }
     let keep = spec.retention();
     let mut seen = Recorded {
@@ -319,12 +396,16 @@ fn run_job(
     // A restored learner carries the settings of its checkpoint; the record's are the ones in
     // force (an UpdateJob of the paused job, or one a crash kept from being checkpointed).
     let mut synced = false;
+    let (mut evaluate_start, mut checkpoint_start) = (
+        inherited && spec.eval_every_steps > 0 && seen.eval_step < learner.total_steps(),
+        inherited && seen.checkpoint_step < learner.total_steps(),
+    );
     loop {
         let t = learner.total_steps();
         // What the last unit made due. An evaluation an interrupt or a restart left undone
         // runs here, at the step it was due at, so the history matches an uninterrupted run.
         let mut evaluation = None;
-        if due(spec.eval_every_steps, seen.eval_step, t) {
+        if std::mem::take(&mut evaluate_start) || due(spec.eval_every_steps, seen.eval_step, t) {
             let seed = eval_seed(spec.seed, t);
             match learner.evaluate_interruptible(spec.eval_episodes(), seed, &job.interrupt) {
                 Ok(eval) => evaluation = Some(eval),
@@ -351,7 +432,9 @@ fn run_job(
         let new_best = evaluation
             .as_ref()
             .is_some_and(|e| seen.best_eval.is_none_or(|b| e.mean_return > b.mean));
-        let written = if due(ckpt_every, seen.checkpoint_step, t) || (new_best && keep.keeps_best())
+        let written = if std::mem::take(&mut checkpoint_start)
+            || due(ckpt_every, seen.checkpoint_step, t)
+            || (new_best && keep.keeps_best())
         {
             write_checkpoint(shared, job, &*learner, &seen, &mut best_dirty, false)?
         } else {

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::algo::{self, Algo, Change, EvalMetrics, HyperParams, LearnError, LearnerSpec};
 use dojo_envs::{EnvError, Params, shorten};
 
-use super::{EarlyStop, EarlyStopState, JobError, JobState, Retention};
+use super::{CheckpointChoice, EarlyStop, EarlyStopState, JobError, JobState, Retention};
 
 /// Largest step budget a job may ask for.
 pub const MAX_TOTAL_STEPS: u64 = 10_000_000_000;
@@ -68,6 +68,21 @@ pub struct JobSpec {
     /// only the latest, as before retention existed).
     #[serde(default)]
     pub keep_checkpoints: u32,
+    /// Start from a checkpoint of another job instead of fresh networks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<InitFrom>,
+}
+
+/// Where a job starts from: a kept checkpoint of another job of the server (StartJob's
+/// `init_from`), and whether it takes that job's replay buffer too.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct InitFrom {
+    /// The source job's id.
+    pub job: u64,
+    /// Which of its checkpoints.
+    pub checkpoint: CheckpointChoice,
+    /// Also take the replay buffer.
+    pub replay_buffer: bool,
 }
 
 impl JobSpec {
@@ -502,6 +517,10 @@ pub struct JobRecord {
     /// goes on counting where the recorded history ends.
     #[serde(default)]
     pub early_stop: EarlyStopState,
+    /// With `spec.init_from`: the step of the checkpoint it starts from, chosen at submission
+    /// (0 otherwise).
+    #[serde(default)]
+    pub init_from_step: u64,
 }
 
 impl JobRecord {

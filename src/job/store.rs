@@ -158,6 +158,26 @@ impl Store {
         self.checkpoint_dir(id).join(checkpoint_name(step))
     }
 
+    /// Where job `id` keeps the checkpoint of another job it starts from (`init_from`).
+    pub fn init_path(&self, id: u64) -> PathBuf {
+        self.job_dir(id).join(INIT_CHECKPOINT)
+    }
+
+    /// Keeps `source` (another job's checkpoint) as job `id`'s starting point
+    /// ([`Store::init_path`]): a hard link, so it costs no space and outlives the source's
+    /// retention; a copy where the file system has no links.
+    pub fn keep_init_checkpoint(&self, id: u64, source: &Path) -> Result<(), JobError> {
+        let path = self.init_path(id);
+        let dir = self.job_dir(id);
+        fs::create_dir_all(&dir).map_err(|e| JobError::io(&dir, e))?;
+        let _ = fs::remove_file(&path);
+        if fs::hard_link(source, &path).is_err() {
+            let bytes = fs::read(source).map_err(|e| JobError::io(source, e))?;
+            return write_atomic(&path, &bytes);
+        }
+        sync_dir(&dir)
+    }
+
     /// Where a dojo before checkpoint retention kept job `id`'s one checkpoint.
     pub fn legacy_checkpoint_path(&self, id: u64) -> PathBuf {
         self.job_dir(id).join(LEGACY_CHECKPOINT)
@@ -407,6 +427,8 @@ fn insert_event(conn: &Connection, id: u64, event: &Event) -> Result<(), JobErro
 const CHECKPOINT_DIR: &str = "checkpoints";
 /// The one checkpoint file of a job written by a dojo before checkpoint retention.
 const LEGACY_CHECKPOINT: &str = "checkpoint.safetensors";
+/// The checkpoint of another job that a job starts from (`init_from`), in its directory.
+const INIT_CHECKPOINT: &str = "init.safetensors";
 
 /// The file name of the checkpoint of step `step`: zero-padded to 12 digits (budgets reach
 /// 10^10 steps), so names sort by step.

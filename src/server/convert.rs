@@ -154,7 +154,57 @@ pub fn spec_from_proto(spec: Option<pb::JobSpec>) -> Result<job::JobSpec, JobErr
         min_delta: spec.min_delta,
         patience_warmup_evals: spec.patience_warmup_evals,
         keep_checkpoints: spec.keep_checkpoints,
+        init_from: spec.init_from.map(init_from_from_proto).transpose()?,
     })
+}
+
+/// The domain `init_from` of a request's.
+fn init_from_from_proto(i: pb::InitFrom) -> Result<job::InitFrom, JobError> {
+    use job::CheckpointChoice;
+    use pb::CheckpointSelector as Selector;
+    let job = job::parse_id(&i.job_id, "spec.init_from.job_id")?;
+    let checkpoint = match Selector::try_from(i.checkpoint) {
+        Ok(Selector::Unspecified | Selector::Latest) => CheckpointChoice::Latest,
+        Ok(Selector::Best) => CheckpointChoice::Best,
+        Ok(Selector::Step) => CheckpointChoice::Step(i.step),
+        Err(_) => {
+            return Err(JobError::invalid(
+                "spec.init_from.checkpoint",
+                format!(
+                    "{} is not a CheckpointSelector; allowed: LATEST (1, or 0), BEST (2), STEP (3)",
+                    i.checkpoint
+                ),
+            ));
+        }
+    };
+    if i.step != 0 && !matches!(checkpoint, CheckpointChoice::Step(_)) {
+        return Err(JobError::invalid(
+            "spec.init_from.step",
+            "is read only with checkpoint = CHECKPOINT_SELECTOR_STEP",
+        ));
+    }
+    Ok(job::InitFrom {
+        job,
+        checkpoint,
+        replay_buffer: i.replay_buffer,
+    })
+}
+
+/// The proto `init_from` of a domain one.
+fn init_from_to_proto(i: &job::InitFrom) -> pb::InitFrom {
+    use job::CheckpointChoice;
+    use pb::CheckpointSelector as Selector;
+    let (checkpoint, step) = match i.checkpoint {
+        CheckpointChoice::Latest => (Selector::Latest, 0),
+        CheckpointChoice::Best => (Selector::Best, 0),
+        CheckpointChoice::Step(step) => (Selector::Step, step),
+    };
+    pb::InitFrom {
+        job_id: job::public_id(i.job),
+        checkpoint: checkpoint as i32,
+        step,
+        replay_buffer: i.replay_buffer,
+    }
 }
 
 /// The domain changes of an UpdateJob request.
@@ -224,6 +274,7 @@ pub fn spec_to_proto(spec: &job::JobSpec) -> pb::JobSpec {
         min_delta: spec.min_delta,
         patience_warmup_evals: spec.patience_warmup_evals,
         keep_checkpoints: spec.keep_checkpoints,
+        init_from: spec.init_from.as_ref().map(init_from_to_proto),
     }
 }
 
@@ -319,6 +370,7 @@ pub fn job(r: &JobRecord) -> pb::Job {
         started_at: r.started_ms.map(timestamp),
         ended_at: r.ended_ms.map(timestamp),
         early_stop: (r.spec.patience > 0).then(|| early_stop(&r.early_stop)),
+        init_from_step: r.init_from_step,
     }
 }
 
