@@ -1,10 +1,19 @@
-"""Early stopping and checkpoint retention through `Client` and `dojo-client` (issue 13)."""
+"""Early stopping, checkpoint retention and init_from through `Client` and `dojo-client`
+(issue 13)."""
 
 from __future__ import annotations
 
 import pytest
 
-from dojo_client import Checkpoint, Client, EvaluationEvent, InvalidArgument, JobState
+from dojo_client import (
+    Checkpoint,
+    Client,
+    EvaluationEvent,
+    FailedPrecondition,
+    InitFrom,
+    InvalidArgument,
+    JobState,
+)
 from dojo_client.cli import main
 
 from dojo_server import DojoServer
@@ -113,3 +122,54 @@ def test_the_cli_starts_a_job_with_patience_and_retention(
         assert [k.total_steps for k in c.list_checkpoints(job_id)] == [500, 800, 1000]
     assert main(a + ["checkpoints", "job-99999"]) == 2
     assert "NOT_FOUND" in capsys.readouterr().err
+
+
+def test_init_from_continues_a_finished_job_and_forks_one_from_the_cli(
+    client: Client, server: DojoServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    source = client.start_job(
+        "sac", "Pendulum-v1", 2000, seed=3, hyperparams=SMALL_SAC, labels={"init": "source"},
+        eval_every_steps=1000, eval_episodes=1, checkpoint_every_steps=1000, keep_checkpoints=2,
+    )  # fmt: skip
+    source = client.wait(source.job_id, timeout=60)
+    assert source.state == JobState.SUCCEEDED
+
+    # Continue from the latest (a job id alone): the counts carry on, the budget counts from
+    # the source's start, and the first evaluation is at the step it starts from.
+    more = client.start_job(
+        "sac", "Pendulum-v1", 3000, hyperparams=SMALL_SAC, init_from=source.job_id,
+        eval_every_steps=1000, eval_episodes=1,
+    )  # fmt: skip
+    assert more.spec.init_from == InitFrom(source.job_id, "latest")
+    assert more.init_from_step == 2000
+    events = list(client.watch(more.job_id))
+    evaluations = [e.total_steps for e in events if isinstance(e, EvaluationEvent)]
+    assert evaluations == [2000, 3000]
+    done = client.get_job(more.job_id)
+    assert (done.state, done.steps_done) == (JobState.SUCCEEDED, 3000)
+    assert done.episodes_done == 15  # the source's 10 episodes of 200 steps, then 5 more
+
+    # A budget not beyond the checkpoint is refused, naming both.
+    with pytest.raises(InvalidArgument, match="spec.total_steps: 2000 must exceed the step of "):
+        client.start_job("sac", "Pendulum-v1", 2000, hyperparams=SMALL_SAC, init_from=source.job_id)
+    # A step it does not keep is refused, naming those it keeps.
+    with pytest.raises(FailedPrecondition, match="has no checkpoint at step 1500"):
+        client.start_job(
+            "sac", "Pendulum-v1", 4000, hyperparams=SMALL_SAC, init_from=f"{source.job_id}@1500"
+        )
+
+    # From the command line: a step, with the replay buffer and another learning rate.
+    a = ["--address", server.address]
+    start = "start sac Pendulum-v1 --steps 2500 --set learning_rate=1e-4 --init-replay-buffer"
+    start += f" --init-from {source.job_id}@1000"
+    assert main(a + start.split() + _small_sac_args()) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].endswith(f"sac on Pendulum-v1 from {source.job_id} at step 1000"), out
+    fork = client.get_job(out[-1])
+    assert fork.spec.init_from == InitFrom(source.job_id, 1000, replay_buffer=True)
+    assert fork.init_from_step == 1000 and fork.spec.hyperparams["learning_rate"] == 1e-4
+
+
+def _small_sac_args() -> list[str]:
+    """SMALL_SAC as `--set` options."""
+    return [arg for k, v in SMALL_SAC.items() for arg in ("--set", f"{k}={v}".replace(" ", ""))]

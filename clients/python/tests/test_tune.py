@@ -85,6 +85,11 @@ def _jobs(servers: list[DojoServer], **labels: str) -> dict[str, list[Job]]:
     return out
 
 
+def _trial(job: Job) -> str:
+    """The Tune trial a job ran for."""
+    return job.spec.labels[TRIAL_LABEL]
+
+
 def test_optuna_and_asha_run_every_trial_as_a_job_on_its_node(
     servers: list[DojoServer], cluster: Cluster, tmp_path: Path
 ) -> None:
@@ -144,28 +149,42 @@ def test_optuna_and_asha_run_every_trial_as_a_job_on_its_node(
     assert str(best).startswith(f"best trial {best.trial_id}: eval_mean_return {best.score:.2f}")
 
 
+# With jobs this fast a reused actor would run both trials in turn on one node.
+@pytest.mark.filterwarnings("ignore:Consider boosting PBT performance")
 def test_pbt_exploits_through_init_from_on_the_donors_server(
     servers: list[DojoServer], cluster: Cluster, tmp_path: Path
 ) -> None:
     steps, every = 4000, 500
     trainable = dojo_trainable(
-        "sac", "Pendulum-v1", steps, eval_every_steps=every, eval_episodes=2,
-        hyperparams=TUNE_SAC, labels={"test": "pbt"}, keep_checkpoints=4,
-    )  # fmt: skip
+        "sac",
+        "Pendulum-v1",
+        steps,
+        eval_every_steps=every,
+        eval_episodes=2,
+        hyperparams=TUNE_SAC,
+        labels={"test": "pbt"},
+        keep_checkpoints=steps // every,  # all: these jobs evaluate faster than Tune reads
+    )
+    # Synchronous PBT: at every second evaluation the trials wait for each other, then the
+    # worse clones the better (quantile 0.5 of two), whatever the timing. The waiting trials
+    # are paused (their jobs stopped) and resumed from their own checkpoints, also forks.
     pbt = PopulationBasedTraining(
         time_attr="training_iteration",
         perturbation_interval=2,
         hyperparam_mutations={"learning_rate": LEARNING_RATE},
-        quantile_fraction=0.5,  # of two trials, the worse clones the better
+        quantile_fraction=0.5,
+        synch=True,
     )
     tuner = tune.Tuner(
         trainable,
         param_space={"learning_rate": LEARNING_RATE},
         tune_config=tune.TuneConfig(
-            metric="eval_mean_return", mode="max", num_samples=2, scheduler=pbt, reuse_actors=True
+            metric="eval_mean_return",
+            mode="max",
+            num_samples=2,
+            scheduler=pbt,
         ),
         run_config=tune.RunConfig(storage_path=str(tmp_path), name="pbt", verbose=0),
-        # Tune resets a paused trial's actor for its restore: DojoTrainable.reset_config.
     )
     results = tuner.fit()
     assert not results.errors, results.errors
@@ -174,31 +193,39 @@ def test_pbt_exploits_through_init_from_on_the_donors_server(
 
     jobs = _jobs(servers, test="pbt")
     every_job = {(address, j.job_id): j for address, js in jobs.items() for j in js}
-    forks = [(a, j) for (a, _), j in every_job.items() if j.spec.init_from is not None]
-    assert forks, "PBT exploited no trial"
-    for address, fork in forks:
-        # The fork runs on the server holding its source, the donor trial's job, from the
-        # checkpoint saved with the donor's result, and takes its replay buffer (SAC).
-        source = every_job[(address, fork.spec.init_from.job_id)]
-        assert fork.spec.labels[TRIAL_LABEL] != source.spec.labels[TRIAL_LABEL]
-        assert fork.init_from_step > 0 and fork.init_from_step % every == 0
-        assert fork.spec.init_from.checkpoint == fork.init_from_step
-        assert fork.spec.init_from.replay_buffer
-        assert fork.spec.total_steps == steps
-    # A trial's last job spent the budget (done=True); those before it were replaced by forks.
     assert {j.spec.labels[TRIAL_LABEL] for j in every_job.values()} == trials
+    forks = [(a, j) for (a, _), j in every_job.items() if j.spec.init_from is not None]
+    exploits = []
+    for address, fork in forks:
+        # A fork runs on the server that holds its source, from the checkpoint saved with a
+        # reported evaluation, with the source's replay buffer (SAC) and the trial's budget.
+        assert fork.spec.init_from is not None
+        assert (address, fork.spec.init_from.job_id) in every_job, (address, fork)
+        source = every_job[(address, fork.spec.init_from.job_id)]
+        assert fork.init_from_step > 0 and fork.init_from_step % every == 0
+        assert fork.spec.init_from == InitFrom(source.job_id, fork.init_from_step, True)
+        assert fork.spec.total_steps == steps
+        if _trial(fork) != _trial(source):
+            # PBT's exploit, with the learning rate its explore step perturbed.
+            assert (
+                fork.spec.hyperparams["learning_rate"] != source.spec.hyperparams["learning_rate"]
+            )
+            exploits.append((address, fork))
+    assert exploits, [(a, j.job_id, j.spec.labels, j.spec.init_from) for a, j in forks]
+    # The two trials started at once, one per node, so each has a fresh job on its own node's
+    # server; the first exploit then forks the donor's job on the donor's server, the other.
+    fresh = {_trial(j): a for (a, _), j in every_job.items() if j.spec.init_from is None}
+    assert len(fresh) == 2 and len(set(fresh.values())) == 2, fresh
+    assert any(a != fresh[_trial(fork)] for a, fork in exploits), exploits
+
+    # Each trial's last job spent the budget (done=True); every job has ended.
     for r in results:
         assert r.metrics["done"] and r.metrics["steps"] == steps, r.metrics
-        mine = [
-            (a, j) for (a, _), j in every_job.items()
-            if j.spec.labels[TRIAL_LABEL] == r.metrics["trial_id"]
-        ]  # fmt: skip
         last = every_job[(r.metrics["address"], r.metrics["job_id"])]
         assert last.state == JobState.SUCCEEDED and last.steps_done == steps, last
         assert last.last_evaluation is not None
         assert last.last_evaluation.mean_return == r.metrics["eval_mean_return"]
-        # (Stopped by the exploit, or already through the budget: these jobs run ahead.)
-        assert all(j.ended for _, j in mine), mine
+    assert all(j.ended for j in every_job.values())
     best = best_trial(results)
     assert best.trial_id in trials and "learning_rate=" in str(best)
 
@@ -225,9 +252,16 @@ def test_restores_outside_tune_fork_supersede_and_end_at_the_budget(
         "sac", "Pendulum-v1", 1500, eval_every_steps=500, eval_episodes=2,
         hyperparams=TUNE_SAC, labels={"test": "direct"}, address=srv.address,
     )  # fmt: skip
-    first = cls(config={"learning_rate": 1e-3, "seed": 4})
-    r1 = first.train()
+    # reset_config (Tune's reuse of an actor for another config) stops the running job.
+    first = cls(config={"learning_rate": 2e-3})
+    r0 = first.train()
+    assert first.reset({"learning_rate": 1e-3, "seed": 4})
+    with Client(srv.address) as c:
+        assert c.get_job(r0["job_id"]).state == JobState.STOPPED
+    r1 = first.train()  # a fresh job of the new config
+    assert r1["job_id"] != r0["job_id"]
     assert (r1["steps"], r1["training_iteration"], r1["job_state"]) == (500, 1, "RUNNING")
+    assert r1["address"] == srv.address and r1["episodes"] == 2  # two 250-step episodes
     saved = tmp_path / "at-500"
     saved.mkdir()
     first.save_checkpoint(str(saved))
@@ -257,6 +291,6 @@ def test_restores_outside_tune_fork_supersede_and_end_at_the_budget(
         r4 = third.step()  # nothing left to train: the saved final result, done, no new job
         assert r4["done"] and (r4["job_id"], r4["steps"]) == (r2["job_id"], 1500)
         assert r4["eval_mean_return"] == r3["eval_mean_return"]
-        assert len(c.list_jobs(labels={"test": "direct"})) == jobs == 2
+        assert len(c.list_jobs(labels={"test": "direct"})) == jobs == 3
     for t in (first, second, third):
         t.stop()

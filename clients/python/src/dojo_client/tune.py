@@ -357,8 +357,10 @@ def dojo_trainable(
     `env_params`, `seed`, `stop_score` and `labels` are those of every trial's job; the trial's
     config overrides `hyperparams` (and ``seed``). `keep_checkpoints` is how many checkpoints
     each job keeps besides its best: enough that the one a trial saved still exists when
-    another trial restores it (PBT clones a top trial's latest saved checkpoint, usually a few
-    evaluations old).
+    another trial restores it. PBT clones a top trial's latest saved checkpoint, up to its
+    `perturbation_interval` old, and a job trains on while Tune handles its results, so a job
+    that evaluates faster than Tune keeps up with is further ahead still; a restore of a
+    checkpoint already deleted fails naming the ones kept.
 
     `replay_buffer` (default on): a restored trial of an off-policy algorithm takes its
     source's replay buffer too, so the fork continues that run, the critic with the data it
