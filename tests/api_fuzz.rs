@@ -1098,6 +1098,7 @@ fn assemble(
         min_delta,
         patience_warmup_evals,
         keep_checkpoints,
+        init_from: None,
     }
 }
 

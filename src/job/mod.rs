@@ -868,6 +868,7 @@ mod tests {
             pending_changes: Vec::new(),
             submitted_spec: None,
             early_stop: EarlyStopState::default(),
+            init_from_step: 0,
         }
     }
 
