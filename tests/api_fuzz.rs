@@ -38,6 +38,12 @@
 //! UpdateJobs go to any job with any settings: a field wrong whatever the job (a budget out
 //! of range, a non-finite stop score, both setting and clearing it) must be refused naming it,
 //! and an accepted one must have named only hyperparameters the job's algorithm can change.
+//! Half the jobs are also updated by their owner (a `learning_rate` every algorithm can take),
+//! which must be taken and shown in `resolved_hyperparams` unless the job has ended or is
+//! being stopped or paused; the owner then forks the job, a StartJob of its spec from its
+//! latest checkpoint (`init_from`), which the model judges like any StartJob and the owner
+//! stops like its other jobs. StartJobs also carry random `init_from`s: a malformed one must
+//! be refused naming its field; a well-formed one is the source's to decide.
 //!
 //! proptest's `TestRunner` runs each worker's cases from a fixed ChaCha seed, so the requests
 //! are the same on every run (the replies depend on timing, which four concurrent workers make
@@ -345,6 +351,8 @@ struct Plan {
     pause_after: Option<u8>,
     resume_after: Option<u8>,
     stop_after: u8,
+    /// An UpdateJob of a changeable hyperparameter, before the stop.
+    update_after: Option<u8>,
 }
 
 impl Plan {
@@ -1443,10 +1451,35 @@ fn chaos_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
 }
 
 fn start_call(spec: BoxedStrategy<Option<pb::JobSpec>>) -> BoxedStrategy<Call> {
-    (spec, request_id(), plan())
-        .prop_map(|(spec, request_id, plan)| Call::Start {
-            request: Box::new(pb::StartJobRequest { spec, request_id }),
-            plan,
+    let init_from = prop_oneof![5 => Just(None), 1 => init_from().prop_map(Some)];
+    (spec, init_from, request_id(), plan())
+        .prop_map(|(mut spec, init_from, request_id, plan)| {
+            if let Some(spec) = &mut spec {
+                spec.init_from = init_from;
+            }
+            Call::Start {
+                request: Box::new(pb::StartJobRequest { spec, request_id }),
+                plan,
+            }
+        })
+        .boxed()
+}
+
+/// An `init_from` naming any job id and any checkpoint selector, in range or not, with a
+/// step where it belongs or not: the jobs it names are the fuzzer's own, so some start from
+/// a real checkpoint (an accepted one must then run, and end, like any job).
+fn init_from() -> BoxedStrategy<pb::InitFrom> {
+    (
+        job_id(),
+        prop_oneof![8 => 0i32..=3, 1 => select(vec![-1, 4, i32::MAX])],
+        prop_oneof![3 => Just(0u64), 1 => select(vec![500, 1000, 2000]), 1 => any::<u64>()],
+        any::<bool>(),
+    )
+        .prop_map(|(job_id, checkpoint, step, replay_buffer)| pb::InitFrom {
+            job_id,
+            checkpoint,
+            step,
+            replay_buffer,
         })
         .boxed()
 }
@@ -1466,10 +1499,12 @@ fn plan() -> BoxedStrategy<Plan> {
                     prop_oneof![1 => Just(None), 2 => (p..=stop_after).prop_map(Some)].boxed()
                 }
             };
-            resume.prop_map(move |resume_after| Plan {
+            let update = prop_oneof![1 => Just(None), 1 => (0..=stop_after).prop_map(Some)];
+            (resume, update).prop_map(move |(resume_after, update_after)| Plan {
                 pause_after,
                 resume_after,
                 stop_after,
+                update_after,
             })
         })
         .boxed()
@@ -1897,6 +1932,11 @@ struct StartFacts {
     unknown_names: Vec<String>,
     /// Whether the server may refuse it for memory or compute.
     maybe_big: bool,
+    /// Whether it names a source job by a well-formed `init_from`, so the source decides:
+    /// there may be no such job (NOT_FOUND), no such checkpoint (FAILED_PRECONDITION), or a
+    /// spec that cannot start from it (INVALID_ARGUMENT on `spec.init_from` or
+    /// `spec.total_steps`).
+    inherits: bool,
 }
 
 /// Whether `v` (or anything inside it) is a number that is not finite.
@@ -2048,6 +2088,27 @@ impl Catalog {
         if spec.keep_checkpoints > 1000 {
             f.wrong.push("spec.keep_checkpoints".into());
         }
+        // init_from: a canonical id, a selector in range, a step only with STEP (docs/API.md,
+        // "Starting from another job's checkpoint"); the rest depends on the source.
+        if let Some(i) = &spec.init_from {
+            let mut well_formed = true;
+            if canonical(&i.job_id).is_none() {
+                f.wrong.push("spec.init_from.job_id".into());
+                well_formed = false;
+            }
+            if !(0..=3).contains(&i.checkpoint) {
+                f.wrong.push("spec.init_from.checkpoint".into());
+                well_formed = false;
+            } else if i.step != 0 && i.checkpoint != pb::CheckpointSelector::Step as i32 {
+                f.wrong.push("spec.init_from.step".into());
+                well_formed = false;
+            }
+            if well_formed {
+                f.inherits = true;
+                f.unsure
+                    .extend(["spec.init_from".to_owned(), "spec.total_steps".to_owned()]);
+            }
+        }
         for (k, v) in &spec.env_params {
             let path = format!("spec.env_params.{}", quote(k));
             let representable =
@@ -2136,6 +2197,12 @@ fn normalized(spec: &pb::JobSpec) -> pb::JobSpec {
     }
     let mut s = spec.clone();
     s.algo = s.algo.to_ascii_lowercase();
+    if let Some(i) = &mut s.init_from
+        && i.checkpoint == pb::CheckpointSelector::Unspecified as i32
+    {
+        // Stored as what it means: the latest.
+        i.checkpoint = pb::CheckpointSelector::Latest as i32;
+    }
     s.hyperparams = s
         .hyperparams
         .iter()
@@ -2270,10 +2337,14 @@ struct JobInfo {
     /// The worker that started it makes these state changes of it at these case numbers.
     owner: usize,
     due: BTreeMap<Control, u64>,
+    /// Its owner updates it at this case number.
+    update_due: Option<u64>,
     /// Its owner paused it; it stays so while no other state change is asked of it.
     paused: Option<Paused>,
     /// The request that created it, for failure messages.
     request: String,
+    /// Its spec as stored, for a fork of it.
+    spec: Option<pb::JobSpec>,
 }
 
 /// A job as its owner's PauseJob left it.
@@ -2328,6 +2399,12 @@ struct Stats {
     stream_events: u64,
     /// Checkpoints listed by OK ListCheckpoints replies.
     checkpoints_listed: u64,
+    /// Accepted jobs that start from another job's checkpoint (`init_from`).
+    accepted_from_checkpoint: u64,
+    /// The owners' UpdateJobs: taken (and shown in `resolved_hyperparams`), refused as the
+    /// job had ended or was being stopped or paused.
+    updates_taken: u64,
+    updates_refused: u64,
 }
 
 struct Ctx {
@@ -2376,6 +2453,7 @@ fn long_strings(call: &Call) -> Vec<String> {
             out.push(request.request_id.clone());
             if let Some(s) = &request.spec {
                 out.extend([s.name.clone(), s.env_id.clone(), s.algo.clone()]);
+                out.extend(s.init_from.iter().map(|i| i.job_id.clone()));
                 s.labels
                     .iter()
                     .for_each(|(k, v)| out.extend([k.clone(), v.clone()]));
@@ -2530,8 +2608,10 @@ impl Ctx {
             paused_unbuilt: false,
             owner: w,
             due,
+            update_due: plan.update_after.map(|u| case_no + u64::from(u)),
             paused: None,
             request: cut(&format!("{call:?}"), 3000),
+            spec: job.spec.clone(),
         };
         lock(&self.jobs).entry(n).or_insert(info);
         self.created_max.fetch_max(n, Ordering::SeqCst);
@@ -2741,6 +2821,8 @@ impl Ctx {
                 for p in f.wrong.iter().chain(&f.unsure) {
                     a.invalid(p.clone());
                 }
+                a.not_found = f.inherits;
+                a.precondition = f.inherits;
                 if f.wrong.is_empty() {
                     a.ok = true;
                     a.exhausted = f.maybe_big;
@@ -2928,6 +3010,9 @@ impl Ctx {
                 drop(keys);
                 lock(&self.stats).accepted += 1;
                 let stored = job.spec.as_ref().ok_or("the job has no spec")?;
+                if stored.init_from.is_some() {
+                    lock(&self.stats).accepted_from_checkpoint += 1;
+                }
                 if !retry && normalized(stored) != normalized(spec) {
                     return Err(format!(
                         "the job's spec is not the one submitted: {}",
@@ -3291,6 +3376,115 @@ impl Ctx {
             .collect();
         for (n, control) in due {
             self.owner_change(w, n, control).await;
+        }
+        let updates: Vec<u64> = lock(&self.jobs)
+            .iter_mut()
+            .filter(|(_, j)| j.owner == w)
+            .filter_map(|(&n, j)| {
+                let at = j.update_due?;
+                case_no.is_none_or(|c| at <= c).then(|| {
+                    j.update_due = None;
+                    n
+                })
+            })
+            .collect();
+        for n in updates {
+            self.owner_update(w, n).await;
+            if let Some(case_no) = case_no {
+                self.owner_fork(w, n, case_no).await;
+            }
+        }
+    }
+
+    /// A StartJob of the job's own spec from its latest checkpoint (with its replay buffer for
+    /// even ids), judged by the model as any StartJob: taken (and then stopped by this owner
+    /// like its other jobs), or refused because the job has no checkpoint yet or (PPO) no
+    /// buffer. The budget is the largest allowed, beyond any checkpoint's step.
+    async fn owner_fork(&self, w: usize, n: u64, case_no: u64) {
+        let Some(mut spec) = self.job(n).and_then(|j| j.spec) else {
+            return;
+        };
+        spec.total_steps = 10_000_000_000;
+        spec.init_from = Some(pb::InitFrom {
+            job_id: format!("job-{n}"),
+            replay_buffer: n.is_multiple_of(2),
+            ..Default::default()
+        });
+        let fork = Call::Start {
+            request: Box::new(pb::StartJobRequest {
+                spec: Some(spec),
+                request_id: String::new(),
+            }),
+            plan: Plan {
+                stop_after: 1,
+                ..Plan::default()
+            },
+        };
+        lock(&self.stats).extra += 1;
+        if let Err(e) = self.exec(w, case_no, &fork).await {
+            self.failure(format!("a fork by the owner of job-{n}: {e}"));
+        }
+    }
+
+    /// An UpdateJob of `learning_rate` (changeable for every algorithm, and 1e-4 is in range
+    /// for each) by the job's owner: taken, and then in `resolved_hyperparams`, or refused
+    /// FAILED_PRECONDITION because the job has ended or a stop or pause of it is under way.
+    async fn owner_update(&self, w: usize, n: u64) {
+        let Some(info) = self.job(n) else { return };
+        let job_id = format!("job-{n}");
+        let request = pb::UpdateJobRequest {
+            job_id: job_id.clone(),
+            hyperparams: [("learning_rate".to_owned(), num(1e-4))].into(),
+            ..Default::default()
+        };
+        let outcome = send(
+            &self.grpc[w % 2],
+            Rpc::UpdateJob,
+            request.encode_to_vec(),
+            LIVE_STREAM_READ,
+        )
+        .await;
+        self.record(Rpc::UpdateJob, &outcome, false);
+        let context = |what: String| {
+            format!(
+                "UpdateJob of {job_id} by its owner ({} ms): {what}\nit was started by: {}",
+                outcome.latency.as_millis(),
+                info.request
+            )
+        };
+        match &outcome.result {
+            Ok(Got::Unary(bytes)) => {
+                let job = match pb::Job::decode(bytes.as_slice()) {
+                    Ok(job) => job,
+                    Err(e) => return self.failure(context(format!("reply does not decode: {e}"))),
+                };
+                let resolved = job
+                    .resolved_hyperparams
+                    .as_ref()
+                    .and_then(|r| r.fields.get("learning_rate"));
+                if resolved != Some(&num(1e-4)) {
+                    return self.failure(context(format!(
+                        "taken, but resolved_hyperparams has learning_rate {resolved:?}"
+                    )));
+                }
+                self.note(&job);
+                lock(&self.stats).updates_taken += 1;
+            }
+            Err(status)
+                if status.code() == Code::FailedPrecondition
+                    && ["already ended", "being stopped", "still pausing", "ending"]
+                        .iter()
+                        .any(|w| status.message().contains(w)) =>
+            {
+                lock(&self.stats).updates_refused += 1;
+            }
+            other => {
+                let what = match other {
+                    Ok(_) => "a stream reply".to_owned(),
+                    Err(s) => format!("{s:?}"),
+                };
+                self.failure(context(what));
+            }
         }
     }
 }
@@ -3942,7 +4136,7 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
         out,
         "jobs accepted {} (highest id {}), stops of started jobs {}; raw bodies decoding {} / \
          malformed {}; stream events read {}; ExportPolicy replies past 4 MiB {}; checkpoints \
-         listed {}",
+         listed {}; started from a checkpoint {}; owner updates taken {}, refused {}",
         s.accepted,
         ctx.created_max.load(Ordering::SeqCst),
         s.stops_of_running,
@@ -3950,7 +4144,10 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
         s.raw_malformed,
         s.stream_events,
         s.oversized_exports,
-        s.checkpoints_listed
+        s.checkpoints_listed,
+        s.accepted_from_checkpoint,
+        s.updates_taken,
+        s.updates_refused
     );
     let _ = writeln!(
         out,
