@@ -13,4 +13,5 @@ pub mod buffer;
 pub mod checkpoint;
 pub mod job;
 pub mod nn;
+pub mod onnx;
 pub mod server;

@@ -1675,8 +1675,14 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
                 seed,
             })
         });
-    let export = (job_id(), policy_choice())
-        .prop_map(|(job_id, policy)| Call::Export(pb::ExportPolicyRequest { job_id, policy }));
+    let format = || prop_oneof![8 => 0i32..=2, 1 => select(vec![-1, 3, i32::MAX])];
+    let export = (job_id(), policy_choice(), format()).prop_map(|(job_id, policy, format)| {
+        Call::Export(pb::ExportPolicyRequest {
+            job_id,
+            policy,
+            format,
+        })
+    });
     let checkpoints =
         job_id().prop_map(|job_id| Call::Checkpoints(pb::ListCheckpointsRequest { job_id }));
     let listing = prop_oneof![
@@ -2914,6 +2920,10 @@ impl Ctx {
             Call::Export(r) => {
                 let e = id_rules(&mut a, &r.job_id);
                 policy_rules(&mut a, r.policy);
+                if !(0..=2).contains(&r.format) {
+                    a.invalid("format");
+                    a.ok = false;
+                }
                 if e != Exists::No {
                     a.precondition = !before.is_some_and(|j| j.has_policy);
                 }
@@ -3106,9 +3116,17 @@ impl Ctx {
                     .map_err(|e| format!("reply does not decode: {e}"))?;
                 let description: serde_json::Value = serde_json::from_str(&reply.description_json)
                     .map_err(|e| format!("description_json is not JSON: {e}"))?;
-                if reply.safetensors.len() < 8 || description.get("layers").is_none() {
+                // ONNX (format 2) replaces the safetensors with a model.
+                let onnx = r.format == pb::ExportFormat::Onnx as i32;
+                let (wanted, other) = if onnx {
+                    (&reply.onnx, &reply.safetensors)
+                } else {
+                    (&reply.safetensors, &reply.onnx)
+                };
+                if wanted.len() < 8 || !other.is_empty() || description.get("layers").is_none() {
                     return Err(format!(
-                        "an empty export: {}",
+                        "an empty or mixed export (format {}): {}",
+                        r.format,
                         cut(&reply.description_json, 500)
                     ));
                 }

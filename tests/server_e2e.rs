@@ -101,6 +101,7 @@ async fn a_job_streams_to_succeeded_and_replays_identically() {
         .export_policy(pb::ExportPolicyRequest {
             job_id: id.clone(),
             policy: 0,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -627,6 +628,7 @@ async fn every_input_error_has_its_status_code() {
         c.export_policy(pb::ExportPolicyRequest {
             job_id: id.clone(),
             policy: -1,
+            ..Default::default()
         })
         .await,
         invalid,

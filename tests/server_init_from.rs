@@ -103,6 +103,7 @@ async fn export(client: &mut Client, id: &str) -> pb::ExportPolicyResponse {
         .export_policy(pb::ExportPolicyRequest {
             job_id: id.into(),
             policy: pb::PolicyChoice::Current as i32,
+            ..Default::default()
         })
         .await
         .expect("export policy")

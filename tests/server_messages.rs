@@ -183,6 +183,7 @@ async fn messages_quote_at_most_200_characters_of_a_value() {
     let export = pb::ExportPolicyRequest {
         job_id: id,
         policy: 0,
+        ..Default::default()
     };
     failures.push(check(c.export_policy(export).await, "job_id", "xxx..."));
     assert_none(failures);

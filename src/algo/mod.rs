@@ -21,6 +21,7 @@ mod metrics;
 pub mod noise;
 pub mod normalize;
 mod off_policy;
+mod onnx_export;
 pub mod policy;
 pub mod ppo;
 pub mod sac;

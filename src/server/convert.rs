@@ -319,6 +319,19 @@ pub fn which(raw: i32, field: &str) -> Result<job::Which, JobError> {
     }
 }
 
+/// Whether an ExportPolicy asks for ONNX (else safetensors); INVALID_ARGUMENT naming `field`
+/// for a value outside the enum.
+pub fn onnx_format(raw: i32, field: &str) -> Result<bool, JobError> {
+    match pb::ExportFormat::try_from(raw) {
+        Ok(pb::ExportFormat::Unspecified | pb::ExportFormat::Safetensors) => Ok(false),
+        Ok(pb::ExportFormat::Onnx) => Ok(true),
+        Err(_) => Err(JobError::invalid(
+            field,
+            format!("{raw} is not an ExportFormat; allowed: 0, 1 (safetensors) or 2 (ONNX)"),
+        )),
+    }
+}
+
 /// Milliseconds since the epoch as a Timestamp.
 pub fn timestamp(ms: i64) -> prost_types::Timestamp {
     prost_types::Timestamp {

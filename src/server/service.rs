@@ -221,17 +221,24 @@ impl DojoService for Api {
         let r = request.into_inner();
         let id = job::parse_id(&r.job_id, "job_id").map_err(status)?;
         let which = convert::which(r.policy, "policy").map_err(status)?;
+        let onnx = convert::onnx_format(r.format, "format").map_err(status)?;
         let manager = self.manager.clone();
-        let (safetensors, description, step) = blocking(move || {
+        let (safetensors, description, step, onnx) = blocking(move || {
             let snapshot = manager.policy(id, which)?;
             let (weights, description) = snapshot.policy.export()?;
-            Ok((weights, description, snapshot.step))
+            Ok(if onnx {
+                let model = snapshot.policy.to_onnx();
+                (Vec::new(), description, snapshot.step, model)
+            } else {
+                (weights, description, snapshot.step, Vec::new())
+            })
         })
         .await?;
         Ok(Response::new(pb::ExportPolicyResponse {
             safetensors,
             description_json: description.to_string(),
             policy_step: step,
+            onnx,
         }))
     }
 

@@ -198,9 +198,18 @@ def build_parser() -> argparse.ArgumentParser:
     ck = sub.add_parser("checkpoints", help="list the checkpoints a job keeps")
     ck.add_argument("job_id")
 
-    e = sub.add_parser("export", help="write a job's policy as safetensors + JSON")
+    e = sub.add_parser("export", help="write a job's policy as safetensors + JSON, or ONNX")
     e.add_argument("job_id")
-    e.add_argument("path", help="weights file, e.g. policy.safetensors (JSON goes beside it)")
+    e.add_argument(
+        "path",
+        nargs="?",
+        help="weights file, e.g. policy.safetensors (JSON goes beside it)",
+    )
+    e.add_argument(
+        "--onnx",
+        metavar="FILE",
+        help="also (or only, without PATH) write the deterministic policy as an ONNX model",
+    )
     e.add_argument("--best", action="store_true", help="the best policy instead of the latest")
 
     sub.add_parser("envs", help="list the environments")
@@ -576,11 +585,15 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
         elif args.command == "checkpoints":
             print_checkpoints(client.list_checkpoints(args.job_id), out)
         elif args.command == "export":
-            exported = client.export_policy(
-                args.job_id, args.path, policy="best" if args.best else "current"
-            )
-            print(exported.safetensors_path, file=out)
-            print(exported.description_path, file=out)
+            if args.path is None and args.onnx is None:
+                raise ValueError("export: give PATH (safetensors), --onnx FILE, or both")
+            policy = "best" if args.best else "current"
+            if args.path is not None:
+                exported = client.export_policy(args.job_id, args.path, policy=policy)
+                print(exported.safetensors_path, file=out)
+                print(exported.description_path, file=out)
+            if args.onnx is not None:
+                print(client.export_onnx(args.job_id, args.onnx, policy=policy).path, file=out)
         elif args.command == "envs":
             for env in client.environments():
                 print(

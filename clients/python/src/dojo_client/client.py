@@ -22,6 +22,7 @@ from .types import (
     Environment,
     EpisodeEvent,
     Event,
+    ExportedOnnx,
     ExportedPolicy,
     InitFrom,
     Job,
@@ -501,6 +502,31 @@ class Client:
             safetensors_path=str(weights_path),
             description_path=str(description_path),
             description=description,
+            policy_step=response.policy_step,
+        )
+
+    def export_onnx(
+        self, job_id: str, path: str | os.PathLike[str], *, policy: str = "current"
+    ) -> ExportedOnnx:
+        """Writes the job's deterministic policy to `path` as an ONNX model (opset 17) with
+        the observation normalisation, the squashing and the scaling to the action box inside.
+
+        Input ``observation`` ``[batch, observation_dim]`` float32, output ``action``
+        ``[batch, action_dim]`` float32 in environment units: what `act` returns with
+        ``stochastic=False``. ``onnxruntime.InferenceSession(path)`` runs it as it is.
+        """
+        request = pb.ExportPolicyRequest(
+            job_id=job_id,
+            policy=convert.policy_to_proto(policy),
+            format=pb.EXPORT_FORMAT_ONNX,
+        )
+        response = self._call("ExportPolicy", request)
+        model_path = Path(path)
+        model_path.parent.mkdir(parents=True, exist_ok=True)
+        model_path.write_bytes(response.onnx)
+        return ExportedOnnx(
+            path=str(model_path),
+            description=json.loads(response.description_json),
             policy_step=response.policy_step,
         )
 

@@ -291,6 +291,17 @@ class Algorithm:
 
 
 @dataclass(frozen=True)
+class ExportedOnnx:
+    """Where `Client.export_onnx` wrote a policy as an ONNX model, and its description."""
+
+    path: str
+    description: dict[str, Any]
+    """The JSON description (as for safetensors): algo, env_id, head, action_space, ..."""
+    policy_step: int
+    """Training step of the exported policy."""
+
+
+@dataclass(frozen=True)
 class ExportedPolicy:
     """Where `Client.export_policy` wrote a policy, and its description."""
 
