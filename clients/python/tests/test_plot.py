@@ -5,8 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dojo_client import BandCurve, EpisodeEvent, plot_band_curves, plot_learning_curve
-from dojo_client.plot import BAND_ALPHA, MEAN_COLOR, RETURN_COLOR, SWEEP_COLORS
+from dojo_client import (
+    BandCurve,
+    EpisodeEvent,
+    EvaluationEvent,
+    plot_band_curves,
+    plot_learning_curve,
+)
+from dojo_client.plot import BAND_ALPHA, EVAL_COLOR, MEAN_COLOR, RETURN_COLOR, SWEEP_COLORS
 
 from helpers import PNG_SIGNATURE, blend, colour_columns
 
@@ -39,6 +45,21 @@ def test_plot_draws_both_curves(tmp_path: Path) -> None:
             color,
             columns,
         )  # of the ~650-pixel-wide axes; a legend sample spans ~30
+
+
+def test_evaluations_are_drawn_as_markers_where_they_were_made(tmp_path: Path) -> None:
+    evaluations = [
+        EvaluationEvent(total_steps=s, episodes=5, mean_return=-1200.0 + 0.08 * s, std_return=80.0)
+        for s in range(2000, 12_001, 2000)
+    ]
+    png = tmp_path / "evaluated.png"
+    plot_learning_curve(_episodes(60), png, title="evaluated", evaluations=evaluations)
+    pixels, columns = colour_columns(png, EVAL_COLOR)
+    # Six markers with error bars (and the legend's sample): far fewer columns than a curve.
+    assert pixels > 6 * 40, pixels
+    assert 6 * 5 < columns < 200, columns
+    plot_learning_curve(_episodes(60), png, title="not evaluated")
+    assert colour_columns(png, EVAL_COLOR) == (0, 0)
 
 
 def test_an_empty_plot_has_no_curve(tmp_path: Path) -> None:

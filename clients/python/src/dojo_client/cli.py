@@ -212,6 +212,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--best", action="store_true", help="the best policy instead of the latest")
 
+    tb = sub.add_parser(
+        "tensorboard",
+        help="write jobs' metrics as TensorBoard event files (needs tensorboardX)",
+        description="Writes each job's episodes, losses and evaluations as TensorBoard "
+        "scalars under LOGDIR/<job_id>-<name>, with its hyperparameters as text; running "
+        "jobs are followed to their end. Run again to append what is new.",
+    )
+    tb.add_argument("job_ids", nargs="*", metavar="JOB", help="jobs (default: every job)")
+    tb.add_argument("--logdir", required=True, help="TensorBoard's --logdir")
+    tb.add_argument(
+        "--follow",
+        action="store_true",
+        help="keep writing as jobs run and pick up new ones (without JOBs), until Ctrl-C",
+    )
+
     sub.add_parser("envs", help="list the environments")
     sub.add_parser("algos", help="list the algorithms and their defaults")
     return p
@@ -361,6 +376,7 @@ def episode_line(e: EpisodeEvent) -> str:
 def watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
     """Prints the live table until the job ends; writes the plot; exit 1 if FAILED."""
     episodes: list[EpisodeEvent] = []
+    evaluations: list[EvaluationEvent] = []
     print(EPISODE_HEADER, file=out, flush=True)
     final: JobState | None = None
     for event in client.watch(args.job_id, from_episode=args.from_episode):
@@ -369,6 +385,7 @@ def watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
             if args.every <= 1 or event.episode % args.every == 0:
                 print(episode_line(event), file=out, flush=True)
         elif isinstance(event, EvaluationEvent):
+            evaluations.append(event)
             print(
                 f"# eval at {event.total_steps} steps: {event.mean_return:.2f} "
                 f"+- {event.std_return:.2f} over {event.episodes} episodes",
@@ -384,7 +401,11 @@ def watch(client: Client, args: argparse.Namespace, out: TextIO) -> int:
             if event.state.ended:
                 final = event.state
     if args.plot:
-        plot_learning_curve(episodes, args.plot, title=f"{args.job_id}")
+        spec = client.get_job(args.job_id).spec
+        title = f"{args.job_id}: {spec.algo} on {spec.env}" + (
+            f" ({spec.name})" if spec.name else ""
+        )
+        plot_learning_curve(episodes, args.plot, title=title, evaluations=evaluations)
         print(f"# plot written to {args.plot}", file=out)
     return EXIT_JOB_FAILED if final is JobState.FAILED else EXIT_OK
 
@@ -582,6 +603,10 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
             shown = [f"total_steps {job.spec.total_steps}"]
             shown += [f"{k} {json.dumps(job.hyperparams.get(k))}" for k in sorted(hyperparams)]
             print(f"{job.job_id} {job.state.value}: {', '.join(shown)}", file=out)
+        elif args.command == "tensorboard":
+            from . import tensorboard
+
+            tensorboard.export(client, args.logdir, args.job_ids, follow=args.follow, out=out)
         elif args.command == "checkpoints":
             print_checkpoints(client.list_checkpoints(args.job_id), out)
         elif args.command == "export":

@@ -191,9 +191,7 @@ class Client:
         )
         return self.submit(spec, request_id=request_id, retry_for=retry_for)
 
-    def submit(
-        self, spec: JobSpec, request_id: str | None = None, retry_for: float = 10.0
-    ) -> Job:
+    def submit(self, spec: JobSpec, request_id: str | None = None, retry_for: float = 10.0) -> Job:
         """Submits a job given as a JobSpec (what `start_job` builds from its arguments).
 
         The call carries an idempotency key, `request_id` (a new UUID unless given): the

@@ -10,11 +10,12 @@ import os
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from .types import EpisodeEvent
+from .types import EpisodeEvent, EvaluationEvent
 
-#: Line colours of the learning curve.
+#: Line colours of the learning curve, and of its evaluation markers.
 RETURN_COLOR = "#1f77b4"
 MEAN_COLOR = "#d62728"
+EVAL_COLOR = "#2ca02c"
 #: One colour per sweep configuration, in order (matplotlib's tab10), repeating past ten.
 SWEEP_COLORS = (
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
@@ -72,10 +73,14 @@ def _save(
 
 
 def plot_learning_curve(
-    episodes: Sequence[EpisodeEvent], path: str | os.PathLike[str], title: str = ""
+    episodes: Sequence[EpisodeEvent],
+    path: str | os.PathLike[str],
+    title: str = "",
+    evaluations: Sequence[EvaluationEvent] = (),
 ) -> None:
-    """Writes a PNG of the curve to `path`: each episode's return (thin, blue) and the mean of
-    the last 100 (thick, red) against total environment steps. Needs matplotlib.
+    """Writes a PNG of the curve to `path`: each episode's return (thin, blue), the mean of
+    the last 100 (thick, red) and each evaluation's mean return with its std as an error bar
+    (green markers) against total environment steps. Needs matplotlib.
     """
     plt = _pyplot()
     steps = [e.total_steps for e in episodes]
@@ -91,7 +96,16 @@ def plot_learning_curve(
         steps, [e.mean_100 for e in episodes], color=MEAN_COLOR, linewidth=2.5,
         label="mean of last 100",
     )  # fmt: skip
-    _save(plt, fig, ax, path, title or "learning curve", "lower right" if episodes else None)
+    if evaluations:
+        ax.errorbar(
+            [e.total_steps for e in evaluations],
+            [e.mean_return for e in evaluations],
+            yerr=[e.std_return for e in evaluations],
+            color=EVAL_COLOR, fmt="o", markersize=6, capsize=4, linewidth=1.5,
+            label="evaluation (mean +- std)", zorder=3,
+        )  # fmt: skip
+    drawn = bool(episodes or evaluations)
+    _save(plt, fig, ax, path, title or "learning curve", "lower right" if drawn else None)
 
 
 def plot_band_curves(
