@@ -22,6 +22,7 @@
 //! This crate knows nothing about learning.
 #![warn(missing_docs)]
 
+pub mod acrobot;
 mod articulation;
 mod batch;
 pub mod cartpole;
@@ -29,6 +30,7 @@ mod env;
 mod error;
 pub mod fetch_reach;
 pub mod lunar_lander;
+pub mod mountain_car;
 mod params;
 pub mod pendulum;
 mod registry;
