@@ -232,12 +232,17 @@ async fn the_checkpoint_is_kept_with_the_new_job_through_retention_and_kill_9() 
         .join(format!("step-{at_1000:012}.safetensors"));
     assert!(!source_file.exists(), "the source's retention removed it");
 
-    // It runs, from that checkpoint; killed halfway, it resumes from its own.
+    // It runs, from that checkpoint, and drops its copy once it has checkpoints of its own;
+    // killed halfway, it resumes from its own.
     let half = wait_for(&mut client, &job.job_id, Duration::from_secs(120), |j| {
         j.checkpoint_step >= at_1000 + 1000
     })
     .await;
     assert!(is(&half, pb::JobState::Running), "{half:?}");
+    let init = dir
+        .path()
+        .join(format!("jobs/{}/init.safetensors", &job.job_id[4..]));
+    assert!(!init.exists(), "{init:?} kept after its own checkpoints");
     server.kill9();
     let server = Server::start(dir.path(), &["--max-jobs", "1"]);
     let mut client = server.client().await;

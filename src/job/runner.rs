@@ -462,6 +462,20 @@ fn run_job(
         }
         if let Some(written) = written {
             record_checkpoint(shared, job, written, &mut seen, keep)?;
+            if inherited {
+                // The job now restarts from checkpoints of its own: the one it started from
+                // only takes space (all of it once the source's retention drops its link).
+                let init = store.init_path(job.id);
+                if let Err(e) = std::fs::remove_file(&init)
+                    && e.kind() != std::io::ErrorKind::NotFound
+                {
+                    eprintln!(
+                        "dojo: {}: cannot remove {}: {e}",
+                        public_id(job.id),
+                        init.display()
+                    );
+                }
+            }
         }
         // Changes and the decision to go on under one lock: a change UpdateJob accepted
         // before is in force for the budget check, and none is accepted after an end.
