@@ -145,6 +145,11 @@ impl ArticulatedWorld {
         body.add_force(force, false);
     }
 
+    /// Where the point at `local` in `body`'s own frame is in the world now.
+    pub fn point_on(&self, body: RigidBodyHandle, local: Vector) -> Vector {
+        *self.world.bodies[body].position() * local
+    }
+
     /// Advances the whole world by one `dt`.
     pub fn step(&mut self) {
         self.world.step();

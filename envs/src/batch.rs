@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{Env, EnvRng, GoalEnv, ResetOptions, Step};
 use crate::error::{EnvError, Result};
+use crate::render::Frame;
 use crate::spec::{EnvSpec, GoalSpec};
 use crate::vector::{VecEnv, VecStep};
 
@@ -45,6 +46,9 @@ pub trait Physics: Send {
 
     /// Puts copy `i` back into a state from [`Physics::save_copy`].
     fn load_copy(&mut self, i: usize, state: &serde_json::Value) -> Result<()>;
+
+    /// A picture of copy `i` (`i < num_envs`, checked by the caller), read from its bodies.
+    fn frame(&self, i: usize) -> Frame;
 }
 
 /// Parses a saved copy state, naming the environment on failure.
@@ -301,6 +305,10 @@ impl<P: Physics> Env for Batched<P> {
     fn observation(&self) -> &[f32] {
         &self.observations[..self.obs_dim]
     }
+
+    fn frame(&self) -> Frame {
+        self.physics.frame(0)
+    }
 }
 
 impl<P: Physics> GoalEnv for Batched<P> {
@@ -378,5 +386,15 @@ impl<P: Physics> VecEnv for Batched<P> {
 
     fn observations(&self) -> &[f32] {
         &self.observations
+    }
+
+    fn frame(&self, i: usize) -> Result<Frame> {
+        let n = self.phase.len();
+        if i >= n {
+            return Err(EnvError::Vector {
+                reason: format!("no copy {i} to draw: there are {n}"),
+            });
+        }
+        Ok(self.physics.frame(i))
     }
 }

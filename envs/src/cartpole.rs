@@ -15,6 +15,7 @@ use crate::batch::{Physics, parse_copy};
 use crate::env::EnvRng;
 use crate::error::{EnvError, Result};
 use crate::params::{ParamReader, ParamSpec, Params};
+use crate::render::{Frame, Rgba, View};
 use crate::space::BoxSpace;
 use crate::spec::EnvSpec;
 
@@ -57,6 +58,8 @@ pub struct CartPole {
     world: ArticulatedWorld,
     chains: Vec<Chain>,
     force_mag: f32,
+    /// Half the pole's length (m), for drawing.
+    half_length: f32,
 }
 
 impl CartPole {
@@ -102,6 +105,7 @@ impl CartPole {
             world,
             chains,
             force_mag: p.float("force_mag")? as f32,
+            half_length: l,
         })
     }
 
@@ -178,5 +182,42 @@ impl Physics for CartPole {
         self.world.set(cart, x, v);
         self.world.set(pole, angle, angvel);
         Ok(())
+    }
+
+    fn frame(&self, i: usize) -> Frame {
+        // Gymnasium's picture at its scale of 125 px/m: a 0.4 x 0.24 m cart on a track line, a
+        // pole 0.08 m wide hinged at the cart's centre, the frame 4.8 m wide (the x limits).
+        let Chain { cart, pole } = self.chains[i];
+        let l = self.half_length;
+        let c = self.world.point_on(cart.body(), Vector::ZERO);
+        let base = self.world.point_on(pole.body(), Vector::new(0.0, -l));
+        let end = self.world.point_on(pole.body(), Vector::new(0.0, l));
+        let (half_w, half_h) = (0.2, 0.12);
+        let view = View {
+            x_min: -X_THRESHOLD,
+            y_min: -0.8,
+            x_max: X_THRESHOLD,
+            y_max: 2.4f32.max(2.4 * l + 0.4),
+        };
+        let mut frame = Frame::new(view, Rgba::rgb(255, 255, 255), TAU);
+        let black = Rgba::rgb(0, 0, 0);
+        let track_y = c.y - half_h;
+        frame.line(
+            "track",
+            black,
+            [-X_THRESHOLD, track_y],
+            [X_THRESHOLD, track_y],
+            0.01,
+        );
+        let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
+        let cart_points = corners
+            .iter()
+            .map(|&(sx, sy)| [c.x + sx * half_w, c.y + sy * half_h])
+            .collect();
+        frame.polygon("cart", black, cart_points);
+        let pole_color = Rgba::rgb(202, 152, 101);
+        frame.line("pole", pole_color, [base.x, base.y], [end.x, end.y], 0.08);
+        frame.circle("axle", Rgba::rgb(129, 132, 203), [base.x, base.y], 0.04);
+        frame
     }
 }

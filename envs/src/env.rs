@@ -1,6 +1,7 @@
 //! The Gymnasium-shaped environment interface.
 
 use crate::error::Result;
+use crate::render::Frame;
 use crate::spec::{EnvSpec, GoalSpec};
 
 /// The random number generator every environment draws from (seeded per episode or per copy).
@@ -70,6 +71,10 @@ pub trait Env: Send {
 
     /// The current observation (after the last reset or step).
     fn observation(&self) -> &[f32];
+
+    /// A picture of the current state. Built only when called, so stepping without it costs
+    /// nothing; calling it changes nothing (the trajectory stays bit-identical).
+    fn frame(&self) -> Frame;
 
     /// The goal-environment view of this environment, if it has goals.
     fn as_goal_env(&self) -> Option<&dyn GoalEnv> {

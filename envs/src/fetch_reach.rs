@@ -18,6 +18,7 @@ use crate::batch::{Physics, parse_copy};
 use crate::env::EnvRng;
 use crate::error::{EnvError, Result};
 use crate::params::{ParamReader, ParamSpec, Params};
+use crate::render::{Frame, Rgba, View};
 use crate::space::BoxSpace;
 use crate::spec::{EnvSpec, GoalSpec, RewardType};
 use kinematics::{Ik, Joints};
@@ -296,4 +297,96 @@ impl Physics for FetchReach {
         out[8] = 0.0;
         out[9] = 0.0;
     }
+
+    fn frame(&self, i: usize) -> Frame {
+        let arm = &self.arms[i];
+        let frames = kinematics::forward(&arm.joints);
+        let mut frame = Frame::new(
+            View {
+                x_min: VIEW_X.0,
+                y_min: VIEW_Z.0,
+                x_max: VIEW_X.1 + TOP_VIEW_DX,
+                y_max: VIEW_Z.1,
+            },
+            Rgba::rgb(240, 240, 240),
+            DT as f32,
+        );
+        // Two projections of the 3-d arm side by side: the side view (x, z) on the left and the
+        // top view (x, y) to its right, shifted so both fit one rectangle.
+        let side = |p: &Vector3<f64>| [p.x as f32, p.z as f32];
+        let top = |p: &Vector3<f64>| {
+            [
+                p.x as f32 + TOP_VIEW_DX,
+                p.y as f32 - TOP_VIEW_Y0 + VIEW_Z.0,
+            ]
+        };
+        let (x0, x1) = TABLE_X;
+        let (y0, y1) = TABLE_Y;
+        let table = Rgba::rgb(170, 130, 90);
+        frame.polygon(
+            "table_side",
+            table,
+            vec![
+                [x0, VIEW_Z.0],
+                [x1, VIEW_Z.0],
+                [x1, TABLE_TOP],
+                [x0, TABLE_TOP],
+            ],
+        );
+        let table_top = [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]
+            .iter()
+            .map(|&[x, y]| top(&Vector3::new(f64::from(x), f64::from(y), 0.0)))
+            .collect();
+        frame.polygon("table_top", table, table_top);
+        let divider = VIEW_X.1 + 0.5 * (TOP_VIEW_DX - (VIEW_X.1 - VIEW_X.0));
+        frame.line(
+            "divider",
+            Rgba::rgb(120, 120, 120),
+            [divider, VIEW_Z.0],
+            [divider, VIEW_Z.1],
+            0.005,
+        );
+        let joints = frames.joint_positions();
+        let base = Vector3::new(joints[0].x, joints[0].y, f64::from(VIEW_Z.0));
+        let link = Rgba::rgb(60, 60, 70);
+        let grip = Rgba::rgb(30, 100, 220);
+        let goal = Rgba::rgb(220, 40, 40);
+        let goal_point = Vector3::from(arm.goal.map(f64::from));
+        for (project, names) in [
+            (&side as &dyn Fn(&Vector3<f64>) -> [f32; 2], SIDE_NAMES),
+            (&top, TOP_NAMES),
+        ] {
+            frame.line(names[0], link, project(&base), project(&joints[0]), 0.04);
+            for pair in joints.windows(2) {
+                frame.line(names[1], link, project(&pair[0]), project(&pair[1]), 0.02);
+            }
+            frame.line(
+                names[1],
+                link,
+                project(&joints[N - 1]),
+                project(&arm.grip),
+                0.02,
+            );
+            frame.circle(names[2], goal, project(&goal_point), 0.02);
+            frame.circle(names[3], grip, project(&arm.grip), 0.015);
+        }
+        frame
+    }
 }
+
+/// Number of arm joints, for indexing.
+const N: usize = kinematics::N_JOINTS;
+/// The side view's world x and z ranges (m): the robot's shoulder to past the goal box.
+const VIEW_X: (f32, f32) = (0.4, 1.7);
+const VIEW_Z: (f32, f32) = (0.2, 1.0);
+/// How far right the top view is drawn (m), a little more than the side view's width.
+const TOP_VIEW_DX: f32 = 1.35;
+/// The world y shown at the top view's bottom edge (m); it spans as much y as the side view z.
+const TOP_VIEW_Y0: f32 = 0.35;
+/// Gymnasium-Robotics' table: centre (1.3, 0.75), half extents (0.25, 0.35), top at 0.4 m.
+const TABLE_X: (f32, f32) = (1.05, 1.55);
+const TABLE_Y: (f32, f32) = (0.4, 1.1);
+const TABLE_TOP: f32 = 0.4;
+/// Shape names of the torso, links, goal and gripper in the side and in the top view.
+const SIDE_NAMES: [&str; 4] = ["torso_side", "link_side", "goal_side", "gripper_side"];
+const TOP_NAMES: [&str; 4] = ["torso_top", "link_top", "goal_top", "gripper_top"];

@@ -124,6 +124,7 @@ use crate::batch::{Physics, parse_copy};
 use crate::env::EnvRng;
 use crate::error::{EnvError, Result};
 use crate::params::{ParamReader, ParamSpec, Params};
+use crate::render::{Frame, Point, Rgba, View};
 use crate::space::BoxSpace;
 use crate::spec::EnvSpec;
 
@@ -255,6 +256,9 @@ const LANDER: Group = Group::GROUP_2;
 
 /// Leg `k` (0 = Gymnasium's `legs[0]`) has `i = -1` or `+1` in Gymnasium's formulas.
 const LEG_SIGNS: [f32; 2] = [-1.0, 1.0];
+/// Frame shape names of the legs, in the order of `LEG_SIGNS`: Gymnasium places leg `i` at
+/// `-i * LEG_AWAY` from the hull, so `legs[0]` (i = -1) is the right one.
+const LEG_NAMES: [&str; 2] = ["right_leg", "left_leg"];
 
 /// Box2D's joint reference angle for leg `i`: pybox2d's `revoluteJointDef` takes it from the
 /// bodies' angles at creation, hull 0 and leg `0.05 i`, so Box2D's joint angle is the leg's
@@ -710,6 +714,82 @@ impl Lander {
         (m_power, s_power)
     }
 
+    /// Gymnasium's picture of the lander (its colours, in world units): black sky, white terrain
+    /// filled down to y = 0, the helipad's flags, the hull and legs where their bodies are, and a
+    /// flame at each engine that `last_action` (the step's action, if any) fired.
+    fn frame(&self, last_action: Option<&[f32]>) -> Frame {
+        let view = View {
+            x_min: 0.0,
+            y_min: 0.0,
+            x_max: W,
+            y_max: H,
+        };
+        let mut frame = Frame::new(view, Rgba::rgb(0, 0, 0), 1.0 / FPS);
+        let mut terrain: Vec<Point> = vec![[0.0, 0.0]];
+        terrain.extend(self.ground.iter().map(|p| [p.x, p.y]));
+        terrain.push([W, 0.0]);
+        frame.polygon("terrain", Rgba::rgb(255, 255, 255), terrain);
+        // Gymnasium's helipad spans the chunk edges either side of the middle one.
+        let helipad_y = H / 4.0;
+        for x in [self.ground[CHUNKS / 2 - 1].x, self.ground[CHUNKS / 2 + 1].x] {
+            let top = helipad_y + 50.0 / SCALE;
+            frame.line(
+                "flagpole",
+                Rgba::rgb(255, 255, 255),
+                [x, helipad_y],
+                [x, top],
+                1.0 / SCALE,
+            );
+            let flag = vec![
+                [x, top],
+                [x, top - 10.0 / SCALE],
+                [x + 25.0 / SCALE, top - 5.0 / SCALE],
+            ];
+            frame.polygon("flag", Rgba::rgb(204, 204, 0), flag);
+        }
+        let color = Rgba::rgb(128, 102, 230);
+        let hull = self.world.bodies[self.hull].position();
+        // The outline as the collider has it: relative to the body origin, the centre of mass.
+        let on_hull = |x: f32, y: f32| {
+            let p = *hull * (Vector::new(x / SCALE, y / SCALE) - self.com);
+            [p.x, p.y]
+        };
+        for (k, leg) in self.legs.iter().enumerate() {
+            let pose = self.world.bodies[*leg].position();
+            let (w, h) = (LEG_W / SCALE, LEG_H / SCALE);
+            let corners = [(-w, -h), (w, -h), (w, h), (-w, h)]
+                .iter()
+                .map(|&(x, y)| {
+                    let p = *pose * Vector::new(x, y);
+                    [p.x, p.y]
+                })
+                .collect();
+            frame.polygon(LEG_NAMES[k], color, corners);
+        }
+        let outline = LANDER_POLY.iter().map(|&(x, y)| on_hull(x, y)).collect();
+        frame.polygon("hull", color, outline);
+        let flame = Rgba::rgb(255, 140, 0);
+        if let Some(&[a0, a1]) = last_action {
+            if a0 > 0.0 {
+                // The throttle as the engine applied it: half power at 0, full at 1 and over.
+                let power = (a0.min(1.0) + 1.0) * 0.5;
+                let points = [(-4.0, -10.0), (4.0, -10.0), (0.0, -10.0 - 16.0 * power)];
+                let points = points.iter().map(|&(x, y)| on_hull(x, y)).collect();
+                frame.polygon("main_flame", flame, points);
+            }
+            if a1.abs() > 0.5 {
+                // The right-hand engine pushes the lander left (a1 < -0.5) and the left-hand
+                // one right; each blows outward from its side near the top of the hull.
+                let side = -a1.signum();
+                let power = a1.abs().min(1.0);
+                let points = [(15.0, 10.0), (14.0, 16.0), (15.0 + 12.0 * power, 13.0)];
+                let points = points.iter().map(|&(x, y)| on_hull(side * x, y)).collect();
+                frame.polygon("side_flame", flame, points);
+            }
+        }
+        frame
+    }
+
     /// Whether `collider` touches the terrain (the lander's colliders meet nothing else).
     fn touching(&self, collider: ColliderHandle) -> bool {
         self.world
@@ -927,6 +1007,12 @@ impl Physics for LunarLander {
         // promises observations inside the declared bounds, so those rare values are clipped
         // here. The reward is computed from the raw state, as Gymnasium's.
         self.spec.observation_space.clip(out);
+    }
+
+    fn frame(&self, i: usize) -> Frame {
+        let log = &self.logs[i];
+        let last = log.actions.len().checked_sub(2).map(|k| &log.actions[k..]);
+        self.landers[i].frame(last)
     }
 }
 

@@ -15,6 +15,7 @@ use crate::batch::{Physics, parse_copy};
 use crate::env::EnvRng;
 use crate::error::{EnvError, Result};
 use crate::params::{ParamReader, ParamSpec, Params};
+use crate::render::{Frame, Rgba, View};
 use crate::space::BoxSpace;
 use crate::spec::EnvSpec;
 
@@ -47,6 +48,8 @@ pub struct Pendulum {
     spec: EnvSpec,
     world: ArticulatedWorld,
     joints: Vec<Dof>,
+    /// Rod length (m), for drawing.
+    l: f32,
 }
 
 impl Pendulum {
@@ -85,6 +88,7 @@ impl Pendulum {
             spec,
             world,
             joints,
+            l,
         })
     }
 }
@@ -163,5 +167,26 @@ impl Physics for Pendulum {
         out[0] = th.cos();
         out[1] = th.sin();
         out[2] = thdot;
+    }
+
+    fn frame(&self, i: usize) -> Frame {
+        // Gymnasium's picture: a red rod of width 0.2 l on white, a black axle at the pivot.
+        let l = self.l;
+        let rod = self.joints[i].body();
+        // Both ends are read from the rod's pose (its origin is its centre of mass).
+        let pivot = self.world.point_on(rod, Vector::new(0.0, -0.5 * l));
+        let end = self.world.point_on(rod, Vector::new(0.0, 0.5 * l));
+        let r = 1.1 * l;
+        let view = View {
+            x_min: -r,
+            y_min: -r,
+            x_max: r,
+            y_max: r,
+        };
+        let mut frame = Frame::new(view, Rgba::rgb(255, 255, 255), DT);
+        let red = Rgba::rgb(204, 77, 77);
+        frame.line("rod", red, [pivot.x, pivot.y], [end.x, end.y], 0.2 * l);
+        frame.circle("pivot", Rgba::rgb(0, 0, 0), [pivot.x, pivot.y], 0.05 * l);
+        frame
     }
 }

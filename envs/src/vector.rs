@@ -1,6 +1,7 @@
 //! The vectorised form: N copies of one environment stepped together.
 
 use crate::error::Result;
+use crate::render::Frame;
 use crate::spec::EnvSpec;
 
 /// What one vectorised step returns; every slice has one row per copy.
@@ -58,4 +59,7 @@ pub trait VecEnv: Send {
 
     /// The current observations, `[num_envs * obs_dim]`.
     fn observations(&self) -> &[f32];
+
+    /// A picture of copy `i`'s current state; an error when `i` is not a copy.
+    fn frame(&self, i: usize) -> Result<Frame>;
 }

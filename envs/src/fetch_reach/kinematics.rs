@@ -114,6 +114,14 @@ pub struct Frames {
     joint_axis: [Vector3<f64>; N_JOINTS],
 }
 
+impl Frames {
+    /// Each joint's origin in the world (m), in chain order: the arm's links join consecutive
+    /// ones, and the last joint's link ends at the grip site.
+    pub fn joint_positions(&self) -> &[Vector3<f64>; N_JOINTS] {
+        &self.joint_pos
+    }
+}
+
 /// Forward kinematics: the grip site pose and joint frames for joint angles `q`.
 pub fn forward(q: &Joints) -> Frames {
     let mut p = Vector3::new(TORSO[0], TORSO[1], TORSO[2] + TORSO_LIFT);
