@@ -5,6 +5,8 @@
 //! knows about gRPC, and the environments know nothing of learning. `checkpoint` is the file
 //! format of training state, below both `algo` and `buffer`, which write into it.
 //! `job` runs training jobs on their own threads with a SQLite store; `server` is the gRPC API.
+//! `render` draws the environments' frames into GIFs for the server (`server -> render ->
+//! dojo_envs`).
 #![warn(missing_docs)]
 
 pub mod algo;
@@ -14,4 +16,5 @@ pub mod checkpoint;
 pub mod job;
 pub mod nn;
 pub mod onnx;
+pub mod render;
 pub mod server;
