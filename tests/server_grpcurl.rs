@@ -97,7 +97,7 @@ async fn grpcurl_lists_services_and_starts_a_job() {
         &grpcurl,
         &["-plaintext", addr, "list", "dojo.v1.DojoService"],
     );
-    assert_eq!(methods.lines().count(), 13, "{methods}");
+    assert_eq!(methods.lines().count(), 14, "{methods}");
     let started = run(
         &grpcurl,
         &[

@@ -12,6 +12,7 @@ mod error;
 mod event;
 mod handle;
 pub mod policy_file;
+mod render;
 mod retention;
 mod runner;
 mod spec;
@@ -35,6 +36,7 @@ pub use event::update_summary;
 pub use event::{Event, EventKind, JobState, now_ms};
 use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
+pub use render::{Actor, Episode, MAX_RENDER_STEPS};
 pub use retention::{CheckpointChoice, CheckpointInfo, Retention};
 pub use runner::{due, eval_seed};
 pub use spec::{

@@ -332,6 +332,86 @@ pub fn onnx_format(raw: i32, field: &str) -> Result<bool, JobError> {
     }
 }
 
+/// Whether a RenderEpisode asks for a GIF (else frames); INVALID_ARGUMENT naming `field` for a
+/// value outside the enum.
+pub fn render_gif(raw: i32, field: &str) -> Result<bool, JobError> {
+    match pb::RenderFormat::try_from(raw) {
+        Ok(pb::RenderFormat::Unspecified | pb::RenderFormat::Frames) => Ok(false),
+        Ok(pb::RenderFormat::Gif) => Ok(true),
+        Err(_) => Err(JobError::invalid(
+            field,
+            format!("{raw} is not a RenderFormat; allowed: 0, 1 (frames) or 2 (GIF)"),
+        )),
+    }
+}
+
+/// A colour as 0xRRGGBBAA.
+fn rgba(c: dojo_envs::Rgba) -> u32 {
+    u32::from_be_bytes(c.0)
+}
+
+/// A frame of shapes as its proto message.
+pub fn frame(f: &dojo_envs::Frame) -> pb::Frame {
+    use dojo_envs::Geometry;
+    use pb::shape::Geometry as G;
+    let shapes = f
+        .shapes
+        .iter()
+        .map(|s| pb::Shape {
+            name: s.name.to_owned(),
+            color: rgba(s.color),
+            geometry: Some(match &s.geometry {
+                Geometry::Polygon(points) => G::Polygon(pb::Polygon {
+                    xy: points.iter().flatten().copied().collect(),
+                }),
+                Geometry::Circle { center, radius } => G::Circle(pb::Circle {
+                    x: center[0],
+                    y: center[1],
+                    radius: *radius,
+                }),
+                Geometry::Line { from, to, width } => G::Line(pb::Line {
+                    x0: from[0],
+                    y0: from[1],
+                    x1: to[0],
+                    y1: to[1],
+                    width: *width,
+                }),
+            }),
+        })
+        .collect();
+    pb::Frame {
+        x_min: f.view.x_min,
+        y_min: f.view.y_min,
+        x_max: f.view.x_max,
+        y_max: f.view.y_max,
+        background: rgba(f.background),
+        shapes,
+    }
+}
+
+/// A rendered episode as RenderEpisode's response; `gif` replaces the frames when present.
+pub fn rendered(episode: job::Episode, gif: Option<Vec<u8>>) -> pb::RenderEpisodeResponse {
+    let frames = match gif {
+        Some(_) => Vec::new(),
+        None => episode.frames.iter().map(frame).collect(),
+    };
+    pb::RenderEpisodeResponse {
+        frames,
+        steps: episode.rewards.len() as u32,
+        actions: episode.actions,
+        action_dim: episode.action_dim as u32,
+        rewards: episode.rewards,
+        episode_return: episode.episode_return,
+        terminated: episode.terminated,
+        truncated: episode.truncated,
+        policy_step: episode.policy_step,
+        random_policy: episode.random_policy,
+        dt: f64::from(episode.dt),
+        gif: gif.unwrap_or_default(),
+        env_id: episode.env_id,
+    }
+}
+
 /// Milliseconds since the epoch as a Timestamp.
 pub fn timestamp(ms: i64) -> prost_types::Timestamp {
     prost_types::Timestamp {

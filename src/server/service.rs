@@ -7,6 +7,7 @@ use tokio_stream::{Stream, StreamExt, wrappers::ReceiverStream};
 use tonic::{Request, Response, Status};
 
 use crate::job::{self, JobError, JobState, Manager};
+use crate::render;
 
 use super::pb::{self, dojo_service_server::DojoService};
 use super::{convert, status};
@@ -240,6 +241,57 @@ impl DojoService for Api {
             policy_step: step,
             onnx,
         }))
+    }
+
+    async fn render_episode(
+        &self,
+        request: Request<pb::RenderEpisodeRequest>,
+    ) -> Result<Response<pb::RenderEpisodeResponse>, Status> {
+        let r = request.into_inner();
+        let id = job::parse_id(&r.job_id, "job_id").map_err(status)?;
+        let which = convert::which(r.policy, "policy").map_err(status)?;
+        let gif = convert::render_gif(r.format, "format").map_err(status)?;
+        if !gif && r.width != 0 {
+            return Err(status(JobError::invalid(
+                "width",
+                "is for RENDER_FORMAT_GIF; frames are drawn by the client at any size",
+            )));
+        }
+        if gif && r.width != 0 && !(render::MIN_SIDE..=render::MAX_SIDE).contains(&r.width) {
+            return Err(status(JobError::invalid(
+                "width",
+                format!(
+                    "{} is outside {} to {} pixels",
+                    r.width,
+                    render::MIN_SIDE,
+                    render::MAX_SIDE
+                ),
+            )));
+        }
+        let actor = if r.random_policy {
+            job::Actor::Random
+        } else {
+            job::Actor::Policy(which)
+        };
+        let manager = self.manager.clone();
+        // Both the episode and the drawing run on the blocking pool, beside the runners.
+        let response = blocking(move || {
+            let episode = manager.render_episode(id, actor, r.seed, r.max_steps)?;
+            let gif = if gif {
+                let bytes = render::gif(&episode.frames, r.width).map_err(|e| match e {
+                    render::RenderError::Size { field, message } => {
+                        JobError::invalid(field, message)
+                    }
+                    e => JobError::Internal(e.to_string()),
+                })?;
+                Some(bytes)
+            } else {
+                None
+            };
+            Ok(convert::rendered(episode, gif))
+        })
+        .await?;
+        Ok(Response::new(response))
     }
 
     async fn list_environments(
