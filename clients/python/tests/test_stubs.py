@@ -92,7 +92,7 @@ def test_the_generated_service_has_every_rpc() -> None:
         "StartJob", "GetJob", "ListJobs", "StopJob", "PauseJob", "ResumeJob", "UpdateJob",
         "ListCheckpoints",
         "StreamMetrics",
-        "Act", "ExportPolicy",
+        "Act", "ExportPolicy", "RenderEpisode",
         "ListEnvironments", "ListAlgorithms",
     ]  # fmt: skip
     assert dojo_pb2.DESCRIPTOR.package == "dojo.v1"

@@ -11,6 +11,7 @@ import dataclasses
 import json
 import sys
 from datetime import datetime
+from pathlib import Path
 from typing import Any, Sequence, TextIO
 
 from .client import Client, default_address
@@ -211,6 +212,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="also (or only, without PATH) write the deterministic policy as an ONNX model",
     )
     e.add_argument("--best", action="store_true", help="the best policy instead of the latest")
+
+    rn = sub.add_parser("render", help="play one episode of a job's policy into an animated GIF")
+    rn.add_argument("job_id")
+    rn.add_argument("--out", required=True, metavar="FILE", help="the GIF to write")
+    rn.add_argument("--best", action="store_true", help="the best policy instead of the latest")
+    rn.add_argument("--random", action="store_true", help="act at random instead of the policy")
+    rn.add_argument("--seed", type=int, default=0, help="seed of the episode (default 0)")
+    rn.add_argument(
+        "--max-steps", type=int, default=0, help="steps at most (default: the time limit)"
+    )
+    rn.add_argument("--width", type=int, default=0, help="GIF width in pixels (default 400)")
 
     sub.add_parser("envs", help="list the environments")
     sub.add_parser("algos", help="list the algorithms and their defaults")
@@ -594,6 +606,29 @@ def run(args: argparse.Namespace, out: TextIO) -> int:
                 print(exported.description_path, file=out)
             if args.onnx is not None:
                 print(client.export_onnx(args.job_id, args.onnx, policy=policy).path, file=out)
+        elif args.command == "render":
+            episode = client.render(
+                args.job_id,
+                policy="best" if args.best else "current",
+                seed=args.seed,
+                gif=True,
+                max_steps=args.max_steps,
+                random_policy=args.random,
+                width=args.width,
+            )
+            path = Path(args.out)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(episode.gif)
+            actor = (
+                "random policy"
+                if episode.random_policy
+                else f"policy of step {episode.policy_step}"
+            )
+            print(
+                f"{path}: {episode.steps} steps of {episode.env_id} ({actor}), "
+                f"return {episode.episode_return:.2f}",
+                file=out,
+            )
         elif args.command == "envs":
             for env in client.environments():
                 print(

@@ -20,6 +20,7 @@ from .types import (
     Algorithm,
     Checkpoint,
     Environment,
+    Episode,
     EpisodeEvent,
     Event,
     ExportedOnnx,
@@ -529,6 +530,38 @@ class Client:
             description=json.loads(response.description_json),
             policy_step=response.policy_step,
         )
+
+    def render(
+        self,
+        job_id: str,
+        *,
+        policy: str = "current",
+        seed: int = 0,
+        gif: bool = False,
+        max_steps: int = 0,
+        random_policy: bool = False,
+        width: int = 0,
+    ) -> Episode:
+        """Plays one episode of the job's policy (deterministic actions) from `seed` in a fresh
+        copy of its environment and returns its frames, actions, rewards and return.
+
+        `policy` is "current" or "best"; `random_policy` acts uniformly at random instead, as
+        happens anyway while the job has no policy yet (``Episode.random_policy`` says which
+        acted). `max_steps` 0 plays to the environment's time limit (at most 10000 steps).
+        With `gif` the server draws the episode as an animated GIF `width` pixels wide (0: 400)
+        into ``Episode.gif`` instead of returning frames; in Jupyter,
+        ``IPython.display.Image(data=episode.gif)`` shows it.
+        """
+        request = pb.RenderEpisodeRequest(
+            job_id=job_id,
+            policy=convert.policy_to_proto(policy),
+            random_policy=random_policy,
+            seed=seed,
+            format=pb.RENDER_FORMAT_GIF if gif else pb.RENDER_FORMAT_FRAMES,
+            max_steps=max_steps,
+            width=width,
+        )
+        return convert.episode(self._call("RenderEpisode", request))
 
     # -- catalogue -----------------------------------------------------------------------
 

@@ -15,15 +15,18 @@ from .types import (
     CheckpointEvent,
     EarlyStopProgress,
     Environment,
+    Episode,
     EpisodeEvent,
     EvaluationEvent,
     Event,
+    Frame,
     InitFrom,
     Job,
     JobSpec,
     JobState,
     Parameter,
     SettingChange,
+    Shape,
     Space,
     StateChangeEvent,
     UpdateEvent,
@@ -366,4 +369,51 @@ def algorithm(msg: pb.Algorithm) -> Algorithm:
         summary=msg.summary,
         defaults=struct_dict(msg.defaults),
         presets={p.env_id: struct_dict(p.hyperparams) for p in msg.presets},
+    )
+
+
+def _rgba(packed: int) -> tuple[int, int, int, int]:
+    """0xRRGGBBAA as (r, g, b, a)."""
+    return ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255, packed & 255)
+
+
+def frame(f: pb.Frame) -> Frame:
+    """A Frame message as a `Frame`."""
+    shapes = []
+    for s in f.shapes:
+        kind = s.WhichOneof("geometry")
+        if kind == "polygon":
+            xy = list(s.polygon.xy)
+            # The server sends whole pairs; an odd trailing value would be dropped.
+            points = list(zip(xy[0::2], xy[1::2], strict=False))
+            size = 0.0
+        elif kind == "circle":
+            points, size = [(s.circle.x, s.circle.y)], s.circle.radius
+        elif kind == "line":
+            points = [(s.line.x0, s.line.y0), (s.line.x1, s.line.y1)]
+            size = s.line.width
+        else:
+            # A shape kind newer than this client: skip it rather than fail the episode.
+            continue
+        shapes.append(Shape(s.name, _rgba(s.color), kind, points, size))
+    return Frame((f.x_min, f.y_min, f.x_max, f.y_max), _rgba(f.background), shapes)
+
+
+def episode(r: pb.RenderEpisodeResponse) -> Episode:
+    """A RenderEpisodeResponse as an `Episode`."""
+    dim = max(r.action_dim, 1)
+    flat = list(r.actions)
+    return Episode(
+        env_id=r.env_id,
+        frames=[frame(f) for f in r.frames],
+        actions=[flat[i : i + dim] for i in range(0, len(flat), dim)],
+        rewards=list(r.rewards),
+        episode_return=r.episode_return,
+        steps=r.steps,
+        terminated=r.terminated,
+        truncated=r.truncated,
+        policy_step=r.policy_step,
+        random_policy=r.random_policy,
+        dt=r.dt,
+        gif=bytes(r.gif),
     )

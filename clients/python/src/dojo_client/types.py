@@ -302,6 +302,62 @@ class ExportedOnnx:
 
 
 @dataclass(frozen=True)
+class Shape:
+    """One coloured shape of a `Frame`, in world coordinates (y up)."""
+
+    name: str
+    """What it shows: "rod", "cart", "hull", "gripper_side", ..."""
+    color: tuple[int, int, int, int]
+    """RGBA, 0-255 each (the fill, or a line's stroke)."""
+    kind: str
+    """"polygon", "circle" or "line"."""
+    points: list[tuple[float, float]]
+    """A polygon's corners; a circle's centre; a line's two ends."""
+    size: float = 0.0
+    """A circle's radius or a line's width (world units); 0 for a polygon."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A picture of one state: `shapes` drawn in order over `background`, the world rectangle
+    ``view`` = (x_min, y_min, x_max, y_max) in view."""
+
+    view: tuple[float, float, float, float]
+    background: tuple[int, int, int, int]
+    shapes: list[Shape]
+
+    def find(self, name: str) -> Shape | None:
+        """The first shape called `name`."""
+        return next((s for s in self.shapes if s.name == name), None)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode `Client.render` played: what was seen, done and earned."""
+
+    env_id: str
+    frames: list[Frame]
+    """``steps + 1`` pictures: after the reset, then after each step (empty for a GIF)."""
+    actions: list[list[float]]
+    """One action per step, in the environment's units."""
+    rewards: list[float]
+    episode_return: float
+    """The sum of `rewards`."""
+    steps: int
+    terminated: bool
+    truncated: bool
+    """Cut by the time limit or by ``max_steps``."""
+    policy_step: int
+    """Training step of the policy that acted (0 for a random policy)."""
+    random_policy: bool
+    """A random policy acted (asked for, or the job had no policy yet)."""
+    dt: float
+    """Simulated seconds per step."""
+    gif: bytes = b""
+    """The animated GIF, when asked for (``IPython.display.Image(data=episode.gif)``)."""
+
+
+@dataclass(frozen=True)
 class ExportedPolicy:
     """Where `Client.export_policy` wrote a policy, and its description."""
 
