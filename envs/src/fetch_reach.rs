@@ -376,13 +376,14 @@ impl Physics for FetchReach {
 
 /// Number of arm joints, for indexing.
 const N: usize = kinematics::N_JOINTS;
-/// The side view's world x and z ranges (m): the robot's shoulder to past the goal box.
+/// The side view's world x and z ranges (m): the robot's shoulder to past the goal box, the
+/// table's legs to above the raised elbow.
 const VIEW_X: (f32, f32) = (0.4, 1.7);
-const VIEW_Z: (f32, f32) = (0.2, 1.0);
+const VIEW_Z: (f32, f32) = (0.1, 1.3);
 /// How far right the top view is drawn (m), a little more than the side view's width.
 const TOP_VIEW_DX: f32 = 1.35;
 /// The world y shown at the top view's bottom edge (m); it spans as much y as the side view z.
-const TOP_VIEW_Y0: f32 = 0.35;
+const TOP_VIEW_Y0: f32 = 0.15;
 /// Gymnasium-Robotics' table: centre (1.3, 0.75), half extents (0.25, 0.35), top at 0.4 m.
 const TABLE_X: (f32, f32) = (1.05, 1.55);
 const TABLE_Y: (f32, f32) = (0.4, 1.1);

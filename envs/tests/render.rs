@@ -255,32 +255,51 @@ fn drawing_every_step_leaves_the_trajectory_bit_identical() {
     }
 }
 
-/// Every shape lies in or near the view: LunarLander starts with its hull a little above the
-/// top edge (as in Gymnasium), so a margin of a tenth of the view is allowed.
+/// Every shape lies in the view over the first steps of an episode. LunarLander starts with its
+/// hull a little above the top edge (as in Gymnasium), so it is allowed a tenth of the view.
 #[test]
 fn every_frame_is_inside_a_sensible_view() {
     for id in ENVS.iter().map(|e| e.id) {
         let mut env = make(id, &Params::new()).unwrap();
+        let dim = env.spec().action_space.dim();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
         env.reset(Some(1), &ResetOptions::default()).unwrap();
-        let frame = env.frame();
-        let v = frame.view;
-        assert!(v.x_max > v.x_min && v.y_max > v.y_min, "{id}: {v:?}");
-        assert!(frame.dt > 0.0 && frame.dt < 1.0, "{id}: dt {}", frame.dt);
-        assert!(!frame.shapes.is_empty(), "{id}");
-        for shape in &frame.shapes {
-            let (mx, my) = (0.1 * (v.x_max - v.x_min), 0.1 * (v.y_max - v.y_min));
+        let margin = if id.starts_with("LunarLander") {
+            0.1
+        } else {
+            0.0
+        };
+        for step in 0..30 {
+            let frame = env.frame();
+            let v = frame.view;
+            assert!(v.x_max > v.x_min && v.y_max > v.y_min, "{id}: {v:?}");
+            assert!(frame.dt > 0.0 && frame.dt < 1.0, "{id}: dt {}", frame.dt);
+            assert!(!frame.shapes.is_empty(), "{id}");
+            let mx = margin * (v.x_max - v.x_min) + 1e-4;
+            let my = margin * (v.y_max - v.y_min) + 1e-4;
             let inside = |p: &[f32; 2]| {
                 p[0] >= v.x_min - mx
                     && p[0] <= v.x_max + mx
                     && p[1] >= v.y_min - my
                     && p[1] <= v.y_max + my
             };
-            let ok = match &shape.geometry {
-                Geometry::Polygon(points) => points.len() >= 3 && points.iter().all(inside),
-                Geometry::Circle { center, radius } => inside(center) && *radius > 0.0,
-                Geometry::Line { from, to, width } => inside(from) && inside(to) && *width > 0.0,
-            };
-            assert!(ok, "{id}: {} outside {v:?}: {shape:?}", shape.name);
+            for shape in &frame.shapes {
+                let ok = match &shape.geometry {
+                    Geometry::Polygon(points) => points.len() >= 3 && points.iter().all(inside),
+                    Geometry::Circle { center, radius } => inside(center) && *radius > 0.0,
+                    Geometry::Line { from, to, width } => {
+                        inside(from) && inside(to) && *width > 0.0
+                    }
+                };
+                assert!(
+                    ok,
+                    "{id} step {step}: {} outside {v:?}: {shape:?}",
+                    shape.name
+                );
+            }
+            if env.step(&random_action(&mut rng, dim)).unwrap().done() {
+                break;
+            }
         }
     }
 }
