@@ -65,6 +65,7 @@
 
 mod activation;
 mod adam;
+mod amx;
 pub mod bench;
 mod dense;
 mod error;
@@ -78,6 +79,7 @@ mod simd;
 
 pub use activation::Activation;
 pub use adam::{Adam, AdamConfig};
+pub use amx::{AmxToken, AmxUnavailable, detect as detect_amx};
 pub use dense::Dense;
 pub use error::NnError;
 pub use flat::{clip_grad_norm, clip_grad_norm_many, grad_norm, polyak_update};
