@@ -51,7 +51,7 @@ use std::sync::OnceLock;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::kernel::{Epilogue, panel_index};
+use super::kernel::{Epilogue, NR, panel_index, panel_width};
 
 /// Rows of a tile (`A`, `C`) and `k` pairs of a `B` tile.
 const TILE_ROWS: usize = 16;
@@ -389,12 +389,24 @@ impl PackedA {
         (self.m, self.k) = (m, k);
         let dst = self.buf.as_mut_slice();
         #[cfg(target_arch = "x86_64")]
-        if let (Some(token), Source::Rows { ld }) = (token, source) {
-            convert_rows(token, dst, kp, src, ld, m, k);
-            dst[m * kp..mp * kp].fill(0);
-            return;
+        if let Some(token) = token {
+            let done = match source {
+                Source::Rows { ld } => {
+                    convert_rows(token, dst, kp, src, ld, m, k);
+                    true
+                }
+                // `X^T` of a weight gradient: row `i` of `A` is column `i` of `X`.
+                Source::Transposed { ld } => {
+                    gather_rows(token, dst, kp, src, m, k, |i, p| (p * ld + i, ld));
+                    true
+                }
+                Source::Panels | Source::PanelsTransposed => false,
+            };
+            if done {
+                dst[m * kp..mp * kp].fill(0);
+                return;
+            }
         }
-        let _ = token;
         for i in 0..mp {
             for p in 0..kp {
                 dst[i * kp + p] = if i < m && p < k {
@@ -498,11 +510,34 @@ impl PackedB {
         );
         (self.k, self.n) = (k, n);
         #[cfg(target_arch = "x86_64")]
-        if let (Some(token), Source::Rows { ld }) = (token, source) {
-            interleave_rows(token, self.buf.as_mut_slice(), kp, np, src, ld, k, n);
+        if let Some(token) = token {
+            let dst = self.buf.as_mut_slice();
+            match source {
+                Source::Rows { ld } => interleave_rows(token, dst, kp, np, src, ld, k, n),
+                // Each panel is a row-major `k x w` matrix, and its 16-column blocks are
+                // consecutive in `dst`.
+                Source::Panels => {
+                    for j in 0..n.div_ceil(NR) {
+                        let w = panel_width(n, j);
+                        let (out, from) = (&mut dst[j * NR * kp..], &src[j * NR * k..]);
+                        interleave_rows(token, out, kp, padded(w, TILE_N), from, w, k, w);
+                    }
+                }
+                // `B[p, c] = src[c * ld + p]`: columns of a row `p` are `ld` apart.
+                Source::Transposed { ld } => {
+                    gather_interleave(token, dst, kp, np, src, k, n, |p, c| (c * ld + p, ld));
+                }
+                // `B[p, c] = W[c, p]`, `W` (`n x k`) in panel form: row `p` of `B` is column `p`
+                // of `W`, in the panel of `W`'s columns that holds `p`, a panel width apart.
+                Source::PanelsTransposed => {
+                    gather_interleave(token, dst, kp, np, src, k, n, |p, c| {
+                        let (q, w) = (p / NR, panel_width(k, p / NR));
+                        (q * NR * n + c * w + p % NR, w)
+                    });
+                }
+            }
             return;
         }
-        let _ = token;
         for c in 0..np {
             for p in 0..kp {
                 let x = if p < k && c < n {
@@ -551,7 +586,9 @@ fn convert_rows(
     k: usize,
 ) {
     let _ = token;
-    assert!(dst.len() >= m * kp && kp.is_multiple_of(TILE_K) && kp >= k && fits(src.len(), m, k, ld));
+    assert!(
+        dst.len() >= m * kp && kp.is_multiple_of(TILE_K) && kp >= k && fits(src.len(), m, k, ld)
+    );
     // SAFETY: the token proves AVX-512F/BW and AVX512-BF16; the assertion covers every store
     // (rows below `m`, `kp` each) and every unmasked load lane (columns below `k` of rows below
     // `m`); `dst` is 64-byte aligned (a `Bf16Buf`) and `kp * 2` a multiple of 64, so the
@@ -624,10 +661,7 @@ unsafe fn interleave_rows_avx512(
     // with `wrapping_add`.
     unsafe {
         // Word `2c + e` of the output takes word `c + 16 e` of [row 2q | row 2q + 1].
-        let pairs = _mm512_set_epi16(
-            31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6, 21, 5, 20,
-            4, 19, 3, 18, 2, 17, 1, 16, 0,
-        );
+        let pairs = pair_permutation();
         for c in (0..np).step_by(TILE_N) {
             let cols = lane_mask(n.saturating_sub(c));
             let block = dst.add(c * kp);
@@ -645,6 +679,182 @@ unsafe fn interleave_rows_avx512(
             }
         }
     }
+}
+
+/// Rows `0..m` of `A` to bf16 rows of `kp` in `dst`, element `(i, p)` read by gather from
+/// `src[base + l * stride]` for `(base, stride) = at(i, p)` and `p + l` (`l < 16`): for a
+/// source whose rows of `A` are strided (a transpose).
+///
+/// # Panics
+///
+/// If a gather offset would not fit an `i32`, or an element would lie outside `src`.
+#[cfg(target_arch = "x86_64")]
+fn gather_rows(
+    token: AmxToken,
+    dst: &mut [u16],
+    kp: usize,
+    src: &[f32],
+    m: usize,
+    k: usize,
+    at: impl Fn(usize, usize) -> (usize, usize),
+) {
+    let _ = token;
+    assert!(dst.len() >= m * kp && kp.is_multiple_of(TILE_K) && kp >= k);
+    if m == 0 || k == 0 {
+        dst[..m * kp].fill(0);
+        return;
+    }
+    check_gathers(src.len(), &at, m, k);
+    // SAFETY: the token proves AVX-512F/BW and AVX512-BF16; stores cover rows below `m` of
+    // `kp` each, inside `dst` (asserted), 64-byte aligned (a `Bf16Buf`, `kp * 2` a multiple of
+    // 64); `check_gathers` proved every gathered element with `p < k` lies in `src` and that the
+    // offsets fit an `i32`; lanes with `p >= k` are masked off.
+    unsafe { gather_rows_avx512(dst.as_mut_ptr(), kp, src.as_ptr(), m, k, at) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn gather_rows_avx512(
+    dst: *mut u16,
+    kp: usize,
+    src: *const f32,
+    m: usize,
+    k: usize,
+    at: impl Fn(usize, usize) -> (usize, usize),
+) {
+    // SAFETY: see `gather_rows`; the base of a gather whose lanes are all masked off is formed
+    // with `wrapping_add` and not read.
+    unsafe {
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let gather = |i: usize, p: usize| {
+            let mask = lane_mask(k.saturating_sub(p));
+            if mask == 0 {
+                return _mm512_setzero_ps();
+            }
+            let (base, stride) = at(i, p);
+            let lanes = _mm512_mullo_epi32(iota, _mm512_set1_epi32(stride as i32));
+            _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), mask, lanes, src.wrapping_add(base))
+        };
+        for i in 0..m {
+            for p in (0..kp).step_by(TILE_K) {
+                let (lo, hi) = (gather(i, p), gather(i, p + 16));
+                let v: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(hi, lo));
+                _mm512_store_si512(dst.add(i * kp + p).cast(), v);
+            }
+        }
+    }
+}
+
+/// `B` (`k x n`) to the pair-interleaved blocks in `dst`, element `(p, c)` read by gather from
+/// `src[base + l * stride]` for `(base, stride) = at(p, c)` and `c + l` (`l < 16`): for a
+/// source whose rows of `B` are strided (a transpose).
+///
+/// # Panics
+///
+/// If a gather offset would not fit an `i32`, or an element would lie outside `src`.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+fn gather_interleave(
+    token: AmxToken,
+    dst: &mut [u16],
+    kp: usize,
+    np: usize,
+    src: &[f32],
+    k: usize,
+    n: usize,
+    at: impl Fn(usize, usize) -> (usize, usize),
+) {
+    let _ = token;
+    assert!(dst.len() >= kp * np && kp.is_multiple_of(TILE_K) && np.is_multiple_of(TILE_N));
+    assert!(kp >= k && np >= n);
+    if k == 0 || n == 0 {
+        dst[..kp * np].fill(0);
+        return;
+    }
+    check_gathers(src.len(), &at, k, n);
+    // SAFETY: the token proves AVX-512F/BW and AVX512-BF16; stores cover `kp * np` elements of
+    // `dst` (asserted), each a 64-byte aligned line; `check_gathers` proved every gathered
+    // element with `p < k`, `c < n` lies in `src` and that the offsets fit an `i32`; other
+    // lanes are masked off.
+    unsafe { gather_interleave_avx512(dst.as_mut_ptr(), kp, np, src.as_ptr(), k, n, at) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn gather_interleave_avx512(
+    dst: *mut u16,
+    kp: usize,
+    np: usize,
+    src: *const f32,
+    k: usize,
+    n: usize,
+    at: impl Fn(usize, usize) -> (usize, usize),
+) {
+    // SAFETY: see `gather_interleave`; as in `gather_rows_avx512`.
+    unsafe {
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let pairs = pair_permutation();
+        for c in (0..np).step_by(TILE_N) {
+            let cols = lane_mask(n.saturating_sub(c));
+            let gather = |p: usize| {
+                if p >= k || cols == 0 {
+                    return _mm512_setzero_ps();
+                }
+                let (base, stride) = at(p, c);
+                let lanes = _mm512_mullo_epi32(iota, _mm512_set1_epi32(stride as i32));
+                _mm512_mask_i32gather_ps::<4>(
+                    _mm512_setzero_ps(),
+                    cols,
+                    lanes,
+                    src.wrapping_add(base),
+                )
+            };
+            let block = dst.add(c * kp);
+            for q in 0..kp / 2 {
+                let (even, odd) = (gather(2 * q), gather(2 * q + 1));
+                let v: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(odd, even));
+                _mm512_store_si512(
+                    block.add(q * 2 * TILE_N).cast(),
+                    _mm512_permutexvar_epi16(pairs, v),
+                );
+            }
+        }
+    }
+}
+
+/// Checks, for the gathers of an `outer x inner` loop (`at(o, x)` giving the base and stride of
+/// the up to 16 elements from inner index `x` on), that every element of an in-range lane lies
+/// in `len` and every offset fits an `i32`. One pass over the bases, cheap beside the gathers.
+#[cfg(target_arch = "x86_64")]
+fn check_gathers(
+    len: usize,
+    at: &impl Fn(usize, usize) -> (usize, usize),
+    outer: usize,
+    inner: usize,
+) {
+    for o in 0..outer {
+        for x in (0..inner).step_by(16) {
+            let (base, stride) = at(o, x);
+            let lanes = (inner - x).min(16);
+            let last = base + (lanes - 1) * stride;
+            assert!(
+                15 * stride <= i32::MAX as usize && last < len,
+                "gather: element outside the source"
+            );
+        }
+    }
+}
+
+/// The word permutation taking [16 bf16 of row `2q` | 16 of row `2q + 1`] (what
+/// `vcvtne2ps2bf16` gives) to the pairs `(B[2q, c], B[2q + 1, c])`: word `2c + e` of the output
+/// is word `c + 16 e` of the input.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn pair_permutation() -> __m512i {
+    _mm512_set_epi16(
+        31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6, 21, 5, 20, 4,
+        19, 3, 18, 2, 17, 1, 16, 0,
+    )
 }
 
 /// Whether every element the epilogue reads for an `m x n` output lies in its slices.
@@ -1184,6 +1394,17 @@ mod tests {
         let (r, c) = (45, 70);
         let x = filled(r * c, 3);
         let t: Vec<f32> = (0..c * r).map(|i| x[(i % r) * c + i / r]).collect();
+        // The same transpose with rows 3 wider than the matrix, as in a larger buffer.
+        let wide = r + 3;
+        let t_wide: Vec<f32> = (0..c * wide)
+            .map(|i| {
+                if i % wide < r {
+                    x[(i % wide) * c + i / wide]
+                } else {
+                    f32::NAN
+                }
+            })
+            .collect();
         let mut panels = vec![0.0; r * c];
         let mut panels_t = vec![0.0; r * c];
         for i in 0..r {
@@ -1195,17 +1416,23 @@ mod tests {
         let sources = [
             (&x[..], Source::Rows { ld: c }),
             (&t[..], Source::Transposed { ld: r }),
+            (&t_wide[..c * wide - 3], Source::Transposed { ld: wide }),
             (&panels[..], Source::Panels),
             (&panels_t[..], Source::PanelsTransposed),
         ];
         let (mut a0, mut b0) = (PackedA::new(r, c), PackedB::new(r, c));
         a0.fill(None, &x, Source::Rows { ld: c }, r, c);
         b0.fill(None, &x, Source::Rows { ld: c }, r, c);
+        // With a token, every source but `A` from panels (not a product the layers have) has
+        // a vector path of its own; all must give the scalar path's bits.
+        let token = amx_or_skip("every_source_packs_the_same_matrix (vector paths)");
         for (src, source) in sources {
-            let (mut a, mut b) = (PackedA::new(r, c), PackedB::new(r, c));
-            a.fill(None, src, source, r, c);
-            b.fill(None, src, source, r, c);
-            assert!(a.buf == a0.buf && b.buf == b0.buf, "{source:?}");
+            for t in [None, token] {
+                let (mut a, mut b) = (PackedA::new(r, c), PackedB::new(r, c));
+                a.fill(t, src, source, r, c);
+                b.fill(t, src, source, r, c);
+                assert!(a.buf == a0.buf && b.buf == b0.buf, "{source:?} with {t:?}");
+            }
         }
         for i in 0..r {
             for j in 0..c {
