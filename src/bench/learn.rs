@@ -8,7 +8,7 @@ use serde_json::json;
 
 use crate::algo::sac::Sac;
 use crate::algo::{Algo, LearnerSpec, VecSink};
-use crate::nn::bench::{GemmBench, gemm_rate, kernel_rate};
+use crate::nn::bench::{AmxBench, GemmBench, amx_rates, gemm_rate, kernel_rate};
 
 /// Timing of one SAC update configuration.
 #[derive(Debug, Clone, Serialize)]
@@ -52,6 +52,11 @@ pub struct LearnBench {
     /// The same through dojo's AVX-512 kernel with the right operand packed, as the layers
     /// run it (absent without AVX-512).
     pub kernel: Option<GemmBench>,
+    /// The same product in bf16 on the AMX tiles, f32 accumulation (not yet used by the
+    /// learners); absent where AMX-BF16 is unavailable, with the reason below.
+    pub amx: Option<AmxBench>,
+    /// Why `amx` is absent.
+    pub amx_unavailable: Option<String>,
     /// SAC updates at 256x256 / batch 256 and 64x64 / batch 64 (and with threads where asked).
     pub sac_updates: Vec<SacUpdateBench>,
     /// PPO on Pendulum-v1 with the zoo settings, 100k steps.
@@ -143,6 +148,10 @@ fn sac_update(
 pub fn run(measure: Duration, threads: &[usize]) -> anyhow::Result<LearnBench> {
     let gemm = gemm_rate(256, 1, measure);
     let kernel = kernel_rate(256, measure);
+    let (amx, amx_unavailable) = match amx_rates(256, measure) {
+        Ok(rates) => (Some(rates), None),
+        Err(reason) => (None, Some(reason.to_string())),
+    };
     let best = kernel
         .as_ref()
         .map_or(gemm.gflops, |k| k.gflops.max(gemm.gflops));
@@ -154,6 +163,8 @@ pub fn run(measure: Duration, threads: &[usize]) -> anyhow::Result<LearnBench> {
     Ok(LearnBench {
         gemm,
         kernel,
+        amx,
+        amx_unavailable,
         sac_updates,
         ppo_pendulum: ppo_pendulum()?,
     })

@@ -144,6 +144,44 @@ pub fn kernel_rate(size: usize, measure: Duration) -> Option<GemmBench> {
     Some(square_product_bench(size, 1, timing))
 }
 
+/// bf16 product rates on the AMX tiles (f32 accumulation), next to the f32 kernel's.
+#[derive(Clone, Debug, Serialize)]
+pub struct AmxBench {
+    /// From operands already in bf16 (`A` converted and `B` packed outside the timing).
+    pub packed: GemmBench,
+    /// Converting `A` from f32 on every call, `B` packed once: how a forward pass would run.
+    pub converting: GemmBench,
+}
+
+/// The rates of `size^3` bf16 products on the AMX tiles, or why this machine has none.
+///
+/// # Errors
+///
+/// [`AmxUnavailable`](super::AmxUnavailable) from detection.
+pub fn amx_rates(size: usize, measure: Duration) -> Result<AmxBench, super::AmxUnavailable> {
+    use super::amx::{PackedA, PackedB, Source, gemm_bf16};
+    let token = super::amx::detect()?;
+    let (a, b, mut c) = square_operands(size);
+    let rows = Source::Rows { ld: size };
+    let (mut pa, mut pb) = (PackedA::new(size, size), PackedB::new(size, size));
+    pa.fill(Some(token), &a, rows, size, size);
+    pb.fill(Some(token), &b, rows, size, size);
+    let store = super::kernel::Epilogue::Store;
+    let packed = time_per_call(measure, || {
+        gemm_bf16(token, &mut c, size, black_box(&pa), black_box(&pb), store);
+        black_box(&mut c);
+    });
+    let converting = time_per_call(measure, || {
+        pa.fill(Some(token), black_box(&a), rows, size, size);
+        gemm_bf16(token, &mut c, size, &pa, black_box(&pb), store);
+        black_box(&mut c);
+    });
+    Ok(AmxBench {
+        packed: square_product_bench(size, 1, packed),
+        converting: square_product_bench(size, 1, converting),
+    })
+}
+
 /// The rate of `size^3` f32 products through the `gemm` crate (the layers' path without
 /// AVX-512).
 pub fn gemm_rate(size: usize, threads: usize, measure: Duration) -> GemmBench {
