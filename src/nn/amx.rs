@@ -38,9 +38,11 @@
 //! sequential sum differs in about half the elements). [`gemm_bf16_reference`] sums in that
 //! order and is bit-identical to the tiles (see the tests).
 //!
-//! Measured with `taskset -c 0 dojo bench learn --json` on a 256^3 product (one core of a
-//! Xeon with AMX, shared with other builds): see `docs/ARCHITECTURE.md` and the bench's
-//! `amx_packed` / `amx_converting` fields for the figures of a run.
+//! Measured with `taskset -c 0 dojo bench learn --json` on a 256^3 product, one core of this
+//! 2-core Xeon shared with other builds (median, fastest block in brackets): 986 (1128) GFLOP/s
+//! from packed operands and 752 (1013) converting `A` from f32 per call, against 115 (140)
+//! GFLOP/s for the f32 AVX-512 kernel in the same run. Packing a 256 x 256 operand takes 5-7 us
+//! from rows or panels and about 9 us from a transpose (`X^T`, `W^T`).
 
 // The learners do not call these products yet (the `precision` option is the next phase of
 // issue 14); until then only the tests and the bench do.
@@ -397,7 +399,7 @@ impl PackedA {
                 }
                 // `X^T` of a weight gradient: row `i` of `A` is column `i` of `X`.
                 Source::Transposed { ld } => {
-                    gather_rows(token, dst, kp, src, m, k, |i, p| (p * ld + i, ld));
+                    transpose_rows(token, dst, kp, src, ld, m, k);
                     true
                 }
                 Source::Panels | Source::PanelsTransposed => false,
@@ -523,18 +525,22 @@ impl PackedB {
                         interleave_rows(token, out, kp, padded(w, TILE_N), from, w, k, w);
                     }
                 }
-                // `B[p, c] = src[c * ld + p]`: columns of a row `p` are `ld` apart.
-                Source::Transposed { ld } => {
-                    gather_interleave(token, dst, kp, np, src, k, n, |p, c| (c * ld + p, ld));
-                }
-                // `B[p, c] = W[c, p]`, `W` (`n x k`) in panel form: row `p` of `B` is column `p`
-                // of `W`, in the panel of `W`'s columns that holds `p`, a panel width apart.
-                Source::PanelsTransposed => {
-                    gather_interleave(token, dst, kp, np, src, k, n, |p, c| {
-                        let (q, w) = (p / NR, panel_width(k, p / NR));
-                        (q * NR * n + c * w + p % NR, w)
+                // `B[p, c] = src[c * ld + p]`.
+                // SAFETY: element `(c, p)` is `src[c * ld + p]`, in `src` for `c < n`, `p < k`
+                // (`source.fits`, asserted above).
+                Source::Transposed { ld } => unsafe {
+                    transpose_interleave(token, dst, kp, np, src, k, n, |c, p0| c * ld + p0);
+                },
+                // `B[p, c] = W[c, p]`, `W` (`n x k`) in panel form: `W[c, p0..p0 + 16]` is
+                // contiguous in the panel of `W`'s columns holding `p0` (panels of 32).
+                // SAFETY: the panel form is a permutation of the `n * k` elements, all in `src`
+                // (`source.fits`, asserted above).
+                Source::PanelsTransposed => unsafe {
+                    transpose_interleave(token, dst, kp, np, src, k, n, |c, p0| {
+                        let q = p0 / NR;
+                        q * NR * n + c * panel_width(k, q) + p0 % NR
                     });
-                }
+                },
             }
             return;
         }
@@ -681,80 +687,76 @@ unsafe fn interleave_rows_avx512(
     }
 }
 
-/// Rows `0..m` of `A` to bf16 rows of `kp` in `dst`, element `(i, p)` read by gather from
-/// `src[base + l * stride]` for `(base, stride) = at(i, p)` and `p + l` (`l < 16`): for a
-/// source whose rows of `A` are strided (a transpose).
-///
-/// # Panics
-///
-/// If a gather offset would not fit an `i32`, or an element would lie outside `src`.
+/// Rows `0..m` of `A` to bf16 rows of `kp` in `dst`, where `A[i, p] = src[p * ld + i]` (the
+/// transpose of a row-major `k x m` matrix: `X^T` of a weight gradient). Read as 16 x 16
+/// blocks transposed in registers: gathers down the columns took 30 times as long (273
+/// against 9 us for 256 x 256 here, where the layout itself converts in 5-7 us).
 #[cfg(target_arch = "x86_64")]
-fn gather_rows(
+fn transpose_rows(
     token: AmxToken,
     dst: &mut [u16],
     kp: usize,
     src: &[f32],
+    ld: usize,
     m: usize,
     k: usize,
-    at: impl Fn(usize, usize) -> (usize, usize),
 ) {
     let _ = token;
-    assert!(dst.len() >= m * kp && kp.is_multiple_of(TILE_K) && kp >= k);
-    if m == 0 || k == 0 {
-        dst[..m * kp].fill(0);
-        return;
-    }
-    check_gathers(src.len(), &at, m, k);
+    assert!(
+        dst.len() >= m * kp && kp.is_multiple_of(TILE_K) && kp >= k && fits(src.len(), k, m, ld)
+    );
     // SAFETY: the token proves AVX-512F/BW and AVX512-BF16; stores cover rows below `m` of
     // `kp` each, inside `dst` (asserted), 64-byte aligned (a `Bf16Buf`, `kp * 2` a multiple of
-    // 64); `check_gathers` proved every gathered element with `p < k` lies in `src` and that the
-    // offsets fit an `i32`; lanes with `p >= k` are masked off.
-    unsafe { gather_rows_avx512(dst.as_mut_ptr(), kp, src.as_ptr(), m, k, at) }
+    // 64); unmasked load lanes are elements `(p, i)`, `p < k`, `i < m`, of the `k x m` source,
+    // inside `src` (asserted).
+    unsafe { transpose_rows_avx512(dst.as_mut_ptr(), kp, src.as_ptr(), ld, m, k) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-unsafe fn gather_rows_avx512(
+unsafe fn transpose_rows_avx512(
     dst: *mut u16,
     kp: usize,
     src: *const f32,
+    ld: usize,
     m: usize,
     k: usize,
-    at: impl Fn(usize, usize) -> (usize, usize),
 ) {
-    // SAFETY: see `gather_rows`; the base of a gather whose lanes are all masked off is formed
-    // with `wrapping_add` and not read.
+    // SAFETY: see `transpose_rows`; addresses of masked-off lanes are formed with
+    // `wrapping_add` and not read.
     unsafe {
-        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-        let gather = |i: usize, p: usize| {
-            let mask = lane_mask(k.saturating_sub(p));
-            if mask == 0 {
-                return _mm512_setzero_ps();
-            }
-            let (base, stride) = at(i, p);
-            let lanes = _mm512_mullo_epi32(iota, _mm512_set1_epi32(stride as i32));
-            _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), mask, lanes, src.wrapping_add(base))
-        };
-        for i in 0..m {
-            for p in (0..kp).step_by(TILE_K) {
-                let (lo, hi) = (gather(i, p), gather(i, p + 16));
-                let v: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(hi, lo));
-                _mm512_store_si512(dst.add(i * kp + p).cast(), v);
+        for i0 in (0..m).step_by(16) {
+            let cols = lane_mask(m - i0);
+            let load = |p: usize| {
+                if p < k {
+                    _mm512_maskz_loadu_ps(cols, src.wrapping_add(p * ld + i0))
+                } else {
+                    _mm512_setzero_ps()
+                }
+            };
+            for p0 in (0..kp).step_by(TILE_K) {
+                let lo = transpose16(std::array::from_fn(|l| load(p0 + l)));
+                let hi = transpose16(std::array::from_fn(|l| load(p0 + 16 + l)));
+                for j in 0..(m - i0).min(16) {
+                    let v: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(hi[j], lo[j]));
+                    _mm512_store_si512(dst.add((i0 + j) * kp + p0).cast(), v);
+                }
             }
         }
     }
 }
 
-/// `B` (`k x n`) to the pair-interleaved blocks in `dst`, element `(p, c)` read by gather from
-/// `src[base + l * stride]` for `(base, stride) = at(p, c)` and `c + l` (`l < 16`): for a
-/// source whose rows of `B` are strided (a transpose).
+/// `B` (`k x n`) to the pair-interleaved blocks in `dst`, where `B[p, c]` is element `(c, p)`
+/// of a stored `n x k` matrix whose elements `(c, p0..p0 + 16)` are contiguous from
+/// `src[at(c, p0)]` for `p0` a multiple of 16 (a transpose: `W^T` of an input gradient). Read
+/// as 16 x 16 blocks transposed in registers.
 ///
-/// # Panics
+/// # Safety
 ///
-/// If a gather offset would not fit an `i32`, or an element would lie outside `src`.
+/// `at(c, p0) + l` must lie in `src` for every `c < n`, `p0 + l < k`.
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
-fn gather_interleave(
+unsafe fn transpose_interleave(
     token: AmxToken,
     dst: &mut [u16],
     kp: usize,
@@ -762,87 +764,84 @@ fn gather_interleave(
     src: &[f32],
     k: usize,
     n: usize,
-    at: impl Fn(usize, usize) -> (usize, usize),
+    at: impl Fn(usize, usize) -> usize,
 ) {
     let _ = token;
     assert!(dst.len() >= kp * np && kp.is_multiple_of(TILE_K) && np.is_multiple_of(TILE_N));
     assert!(kp >= k && np >= n);
-    if k == 0 || n == 0 {
-        dst[..kp * np].fill(0);
-        return;
-    }
-    check_gathers(src.len(), &at, k, n);
     // SAFETY: the token proves AVX-512F/BW and AVX512-BF16; stores cover `kp * np` elements of
-    // `dst` (asserted), each a 64-byte aligned line; `check_gathers` proved every gathered
-    // element with `p < k`, `c < n` lies in `src` and that the offsets fit an `i32`; other
-    // lanes are masked off.
-    unsafe { gather_interleave_avx512(dst.as_mut_ptr(), kp, np, src.as_ptr(), k, n, at) }
+    // `dst` (asserted), each a 64-byte aligned line; unmasked load lanes are in `src` by the
+    // caller's contract.
+    unsafe { transpose_interleave_avx512(dst.as_mut_ptr(), kp, np, src.as_ptr(), k, n, at) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-unsafe fn gather_interleave_avx512(
+unsafe fn transpose_interleave_avx512(
     dst: *mut u16,
     kp: usize,
     np: usize,
     src: *const f32,
     k: usize,
     n: usize,
-    at: impl Fn(usize, usize) -> (usize, usize),
+    at: impl Fn(usize, usize) -> usize,
 ) {
-    // SAFETY: see `gather_interleave`; as in `gather_rows_avx512`.
+    // SAFETY: see `transpose_interleave`; rows of the source with `c >= n` or blocks with
+    // `p0 >= k` are not read at all.
     unsafe {
-        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
         let pairs = pair_permutation();
-        for c in (0..np).step_by(TILE_N) {
-            let cols = lane_mask(n.saturating_sub(c));
-            let gather = |p: usize| {
-                if p >= k || cols == 0 {
-                    return _mm512_setzero_ps();
+        for c0 in (0..np).step_by(TILE_N) {
+            let block = dst.add(c0 * kp);
+            for p0 in (0..kp).step_by(16) {
+                let lanes = lane_mask(k.saturating_sub(p0));
+                let load = |c: usize| {
+                    if c < n && lanes != 0 {
+                        _mm512_maskz_loadu_ps(lanes, src.wrapping_add(at(c, p0)))
+                    } else {
+                        _mm512_setzero_ps()
+                    }
+                };
+                // Row `j` of the transposed block is row `p0 + j` of `B`, columns `c0..c0 + 16`.
+                let t = transpose16(std::array::from_fn(|l| load(c0 + l)));
+                for q in 0..8 {
+                    let v: __m512i =
+                        std::mem::transmute(_mm512_cvtne2ps_pbh(t[2 * q + 1], t[2 * q]));
+                    let row = block.add((p0 / 2 + q) * 2 * TILE_N);
+                    _mm512_store_si512(row.cast(), _mm512_permutexvar_epi16(pairs, v));
                 }
-                let (base, stride) = at(p, c);
-                let lanes = _mm512_mullo_epi32(iota, _mm512_set1_epi32(stride as i32));
-                _mm512_mask_i32gather_ps::<4>(
-                    _mm512_setzero_ps(),
-                    cols,
-                    lanes,
-                    src.wrapping_add(base),
-                )
-            };
-            let block = dst.add(c * kp);
-            for q in 0..kp / 2 {
-                let (even, odd) = (gather(2 * q), gather(2 * q + 1));
-                let v: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(odd, even));
-                _mm512_store_si512(
-                    block.add(q * 2 * TILE_N).cast(),
-                    _mm512_permutexvar_epi16(pairs, v),
-                );
             }
         }
     }
 }
 
-/// Checks, for the gathers of an `outer x inner` loop (`at(o, x)` giving the base and stride of
-/// the up to 16 elements from inner index `x` on), that every element of an in-range lane lies
-/// in `len` and every offset fits an `i32`. One pass over the bases, cheap beside the gathers.
+/// The transpose of a 16 x 16 block of f32 held as 16 row vectors.
 #[cfg(target_arch = "x86_64")]
-fn check_gathers(
-    len: usize,
-    at: &impl Fn(usize, usize) -> (usize, usize),
-    outer: usize,
-    inner: usize,
-) {
-    for o in 0..outer {
-        for x in (0..inner).step_by(16) {
-            let (base, stride) = at(o, x);
-            let lanes = (inner - x).min(16);
-            let last = base + (lanes - 1) * stride;
-            assert!(
-                15 * stride <= i32::MAX as usize && last < len,
-                "gather: element outside the source"
-            );
-        }
+#[target_feature(enable = "avx512f")]
+fn transpose16(r: [__m512; 16]) -> [__m512; 16] {
+    // Within each 128-bit lane `L`: `t[4g + j]` holds rows `4g..4g + 4` of column `4L + j`.
+    let mut t = [_mm512_setzero_ps(); 16];
+    for g in 0..4 {
+        let (a, b, c, d) = (r[4 * g], r[4 * g + 1], r[4 * g + 2], r[4 * g + 3]);
+        let (lo_ab, hi_ab) = (_mm512_unpacklo_ps(a, b), _mm512_unpackhi_ps(a, b));
+        let (lo_cd, hi_cd) = (_mm512_unpacklo_ps(c, d), _mm512_unpackhi_ps(c, d));
+        t[4 * g] = _mm512_shuffle_ps::<0x44>(lo_ab, lo_cd);
+        t[4 * g + 1] = _mm512_shuffle_ps::<0xee>(lo_ab, lo_cd);
+        t[4 * g + 2] = _mm512_shuffle_ps::<0x44>(hi_ab, hi_cd);
+        t[4 * g + 3] = _mm512_shuffle_ps::<0xee>(hi_ab, hi_cd);
     }
+    // Then gather lane `L` of `t[j], t[4 + j], t[8 + j], t[12 + j]` into column `4L + j`.
+    let mut out = [_mm512_setzero_ps(); 16];
+    for j in 0..4 {
+        let even = _mm512_shuffle_f32x4::<0x88>(t[j], t[4 + j]);
+        let odd = _mm512_shuffle_f32x4::<0xdd>(t[j], t[4 + j]);
+        let even2 = _mm512_shuffle_f32x4::<0x88>(t[8 + j], t[12 + j]);
+        let odd2 = _mm512_shuffle_f32x4::<0xdd>(t[8 + j], t[12 + j]);
+        out[j] = _mm512_shuffle_f32x4::<0x88>(even, even2);
+        out[8 + j] = _mm512_shuffle_f32x4::<0xdd>(even, even2);
+        out[4 + j] = _mm512_shuffle_f32x4::<0x88>(odd, odd2);
+        out[12 + j] = _mm512_shuffle_f32x4::<0xdd>(odd, odd2);
+    }
+    out
 }
 
 /// The word permutation taking [16 bf16 of row `2q` | 16 of row `2q + 1`] (what
