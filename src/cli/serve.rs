@@ -1,4 +1,4 @@
-//! `dojo serve`: the gRPC training server.
+//! `dojo serve`: the gRPC training server, with gRPC-Web and the web dashboard on its port.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -112,6 +112,11 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
                 "dojo listening on {local} ({}), data in {}, at most {max_jobs} jobs at once",
                 if tls.is_some() { "TLS" } else { "plaintext" },
                 args.data_dir.display()
+            );
+            // A line of its own: scripts and tests parse the one above.
+            println!(
+                "dojo dashboard at {}://{local}/",
+                if tls.is_some() { "https" } else { "http" }
             );
         };
         serve(config, listener, ready, shutdown_signal())

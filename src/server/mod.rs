@@ -1,10 +1,12 @@
 //! The gRPC server: the `dojo.v1.DojoService` handlers, health, reflection (v1 and v1alpha),
-//! bearer-token authentication and TLS. This layer only converts between protobuf and the
+//! bearer-token authentication, TLS, and on the same listener gRPC-Web and the web dashboard
+//! that calls it. This layer only converts between protobuf and the
 //! [`crate::job`] domain and maps [`JobError`] to status codes.
 
 mod api_codes;
 pub mod codec;
 mod convert;
+mod dashboard;
 mod service;
 
 use std::future::Future;
@@ -21,6 +23,7 @@ use tonic::{Code, Request, Status};
 use crate::job::{JobError, Limits, Manager};
 
 use api_codes::ApiCodes;
+use dashboard::DashboardLayer;
 pub use service::Api;
 
 /// The generated protobuf types and gRPC stubs of `dojo.v1`.
@@ -186,6 +189,14 @@ pub async fn serve(
         let identity = Identity::from_pem(read(cert)?, read(key)?);
         builder = builder.tls_config(ServerTlsConfig::new().identity(identity))?;
     }
+    // HTTP/1.1 besides HTTP/2: browsers speak gRPC-Web over HTTP/1.1 to a plaintext server
+    // (h2c is not available to them) and fetch the dashboard's page the same way. The
+    // dashboard answers GETs first; gRPC-Web POSTs become gRPC for the routes below, whose
+    // interceptors check the token as for any client; HTTP/2 gRPC passes both unchanged.
+    let mut builder = builder
+        .accept_http1(true)
+        .layer(DashboardLayer)
+        .layer(tonic_web::GrpcWebLayer::new());
     ready();
     let stopping = manager.clone();
     let signal = async move {
