@@ -26,6 +26,22 @@ fi
 echo "== cargo test --release"
 cargo test --workspace --release -- --show-output
 
+echo "== Chromium and chromedriver for the dashboard test (Debian: chromium, chromium-driver)"
+if [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; then
+    echo "present: $(/usr/bin/chromedriver --version 2>&1 | cut -d' ' -f1-2)"
+else
+    echo "missing: installing chromium and chromium-driver with apt-get (about 1.5 minutes)"
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    # A fresh machine's package lists may be stale or empty: update them once on failure.
+    if ! $sudo apt-get install -y chromium chromium-driver \
+        && ! { $sudo apt-get update && $sudo apt-get install -y chromium chromium-driver; }; then
+        echo "ERROR: could not install chromium and chromium-driver; install them yourself"
+        echo "       (apt-get install chromium chromium-driver): tests/test_dashboard.py needs them"
+        exit 1
+    fi
+fi
+
 echo "== Python client: pip install ./clients/python[test,ray] into .venv, pytest against a real dojo serve"
 python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
     || { echo "ERROR: the Python client needs Python 3.10 or newer"; exit 1; }
@@ -33,10 +49,11 @@ python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
 # The tests start the release binary ($CARGO_TARGET_DIR or target/, release/dojo).
 cargo build --release --bin dojo
 # The `ray` extra (Ray Tune and Optuna, about 670 MB) is for tests/test_tune.py, which would
-# skip without it; DOJO_REQUIRE_RAY makes a missing Ray fail here instead.
+# skip without it; DOJO_REQUIRE_RAY makes a missing Ray fail here instead, as
+# DOJO_REQUIRE_BROWSER does a missing Chromium for tests/test_dashboard.py.
 .venv/bin/pip install --quiet "./clients/python[test,ray]"  # always rebuilds the local package
 set +e
-(cd clients/python && DOJO_REQUIRE_RAY=1 ../../.venv/bin/python -m pytest -q -p no:cacheprovider tests)
+(cd clients/python && DOJO_REQUIRE_RAY=1 DOJO_REQUIRE_BROWSER=1 ../../.venv/bin/python -m pytest -q -p no:cacheprovider tests)
 pytest_status=$?
 set -e
 if [ "$pytest_status" -eq 5 ]; then
