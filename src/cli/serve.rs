@@ -1,5 +1,6 @@
 //! `dojo serve`: the gRPC training server, with gRPC-Web and the web dashboard on its port.
 
+use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
@@ -108,16 +109,18 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
             .with_context(|| format!("listening on {}", args.addr))?;
         let local = listener.local_addr().context("reading the bound address")?;
         let ready = || {
-            println!(
-                "dojo listening on {local} ({}), data in {}, at most {max_jobs} jobs at once",
+            let scheme = if tls.is_some() { "https" } else { "http" };
+            let banner = format!(
+                "dojo listening on {local} ({}), data in {}, at most {max_jobs} jobs at once\n\
+                 dojo dashboard at {scheme}://{local}/\n",
                 if tls.is_some() { "TLS" } else { "plaintext" },
                 args.data_dir.display()
             );
-            // A line of its own: scripts and tests parse the one above.
-            println!(
-                "dojo dashboard at {}://{local}/",
-                if tls.is_some() { "https" } else { "http" }
-            );
+            // Both lines in one write: scripts and tests read the first line and may close the
+            // pipe, and a second write would then fail (EPIPE). Serving does not need stdout,
+            // so a failed write of the banner is no reason to stop.
+            let mut out = std::io::stdout().lock();
+            let _ = out.write_all(banner.as_bytes()).and_then(|()| out.flush());
         };
         serve(config, listener, ready, shutdown_signal())
             .await

@@ -162,7 +162,7 @@ def test_start_watch_compare_pause_and_stop(
     assert (spec.algo, spec.env, spec.total_steps, spec.seed) == ("sac", "Pendulum-v1", 500000, 7)
     assert spec.hyperparams["net_arch"] == [32, 32]
     assert spec.labels == {"via": "dashboard", "team": "rl"}
-    assert cell(browser, job_id, "td:nth-child(9)") == "via=dashboard, team=rl"
+    assert cell(browser, job_id, ".labels") == "team=rl, via=dashboard"  # sorted by key
 
     # Progress advances while the table refreshes.
     first = wait_for(browser, "progress", lambda: steps_done(browser, job_id))

@@ -250,7 +250,9 @@ function renderJobs() {
     const ev = job.lastEvaluation;
     row.append(el("td", ev ? `${fmt(ev.meanReturn)} ± ${fmt(ev.stdReturn)} at ${ev.totalSteps}` : "–",
       "num eval"));
-    row.append(el("td", Object.entries(spec.labels || {}).map(([k, v]) => `${k}=${v}`).join(", ")));
+    // Sorted by key: a protobuf map has no order, and rows should not shuffle between refreshes.
+    const labels = Object.entries(spec.labels || {}).sort(([a], [b]) => (a < b ? -1 : a > b ? 1 : 0));
+    row.append(el("td", labels.map(([k, v]) => `${k}=${v}`).join(", "), "labels"));
     const actions = el("td", undefined, "actions");
     if (!TERMINAL.has(job.state)) {
       const paused = job.state === "JOB_STATE_PAUSED";
