@@ -1,0 +1,126 @@
+"""The single environment: a ``gymnasium.Env`` over one Rust ``dojo_envs::Env``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from dojo_envs import _core
+from dojo_envs._common import (
+    box,
+    check_render_mode,
+    check_seed,
+    goal_views,
+    observation_space,
+    rewards_for,
+    time_limit_max,
+)
+
+_PARAMS = {e["id"]: e["params"] for e in _core.registry()}
+
+
+class DojoEnv(gymnasium.Env):
+    """A dojo environment; observations float32 with the Rust bounds, rewards Python floats.
+
+    ``reset`` options: ``{"state": [...]}`` starts from an explicit physical state (Pendulum
+    and CartPole; see the Rust ``ResetOptions``). Rendering is not available yet.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(
+        self,
+        dojo_id: str,
+        render_mode: str | None = None,
+        gymnasium_time_limit: bool = False,
+        **params: Any,
+    ) -> None:
+        """Makes Rust environment ``dojo_id`` (no ``dojo/`` prefix) with its parameters.
+
+        With ``gymnasium_time_limit`` (how ``gymnasium.make`` builds it) Gymnasium's
+        ``TimeLimit`` truncates episodes, so the Rust limit is set to its maximum; otherwise
+        the Rust ``max_episode_steps`` parameter (default from the registry) does.
+        """
+        check_render_mode(render_mode)
+        if gymnasium_time_limit:
+            if "max_episode_steps" in params:
+                raise ValueError(
+                    "max_episode_steps is applied by Gymnasium's TimeLimit here; pass it to "
+                    "gymnasium.make as its own argument"
+                )
+            params["max_episode_steps"] = time_limit_max(dojo_id, _PARAMS.get(dojo_id, []))
+        self._core = _core.Env(dojo_id, **params)
+        self._spec = self._core.spec()
+        self._action = self._core.action
+        self.render_mode = None
+        self.observation_space = observation_space(self._spec)
+        self.action_space = box(self._spec["action_low"], self._spec["action_high"])
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Starts an episode; ``seed`` reseeds the Rust generator, ``None`` continues it."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        state = options.pop("state", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; dojo takes only 'state'")
+        if state is not None:
+            state = [float(x) for x in np.asarray(state, dtype=np.float64).ravel()]
+        obs = self._core.reset(check_seed(seed), state)
+        return self._observation(obs), self._info()
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Applies ``action`` (clipped into the action space by the Rust env)."""
+        if np.shape(action) != self._action.shape:
+            raise ValueError(
+                f"action has shape {np.shape(action)}; the action space has {self._action.shape}"
+            )
+        np.copyto(self._action, action, casting="same_kind")
+        obs, reward, terminated, truncated = self._core.step()
+        return self._observation(obs), reward, terminated, truncated, self._info()
+
+    def save_state(self) -> bytes:
+        """The complete Rust state; ``load_state`` of it makes later steps bit-identical."""
+        return self._core.save_state()
+
+    def load_state(self, state: bytes) -> None:
+        """Restores a ``save_state`` of an environment made with the same id and parameters."""
+        self._core.load_state(state)
+
+    def _observation(self, obs: np.ndarray) -> Any:
+        """The observation as the observation space has it (flat here)."""
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        """The step info (none for flat environments)."""
+        return {}
+
+
+class DojoGoalEnv(DojoEnv):
+    """A goal environment as Gymnasium-Robotics has it: Dict observations, ``compute_reward``.
+
+    The observation dict's arrays are views into one fresh float32 array per step; ``info``
+    carries ``is_success`` (1.0 or 0.0).
+    """
+
+    def __init__(self, dojo_id: str, render_mode: str | None = None, **kwargs: Any) -> None:
+        """Makes goal environment ``dojo_id``; see ``DojoEnv``."""
+        super().__init__(dojo_id, render_mode=render_mode, **kwargs)
+        self._goal = self._spec["goal"]
+
+    def compute_reward(
+        self, achieved_goal: Any, desired_goal: Any, info: Any = None
+    ) -> float | np.ndarray:
+        """The reward ``step`` would give, for one goal pair or batches (``info`` unused)."""
+        return rewards_for(self._core, self._goal, achieved_goal, desired_goal)
+
+    def _observation(self, obs: np.ndarray) -> Any:
+        """The observation dict (observation, achieved_goal, desired_goal)."""
+        return goal_views(obs, self._goal)
+
+    def _info(self) -> dict[str, Any]:
+        """Gymnasium-Robotics' ``is_success``."""
+        return {"is_success": float(self._core.is_success())}

@@ -1,0 +1,146 @@
+"""The vectorised environment: a ``gymnasium.vector.VectorEnv`` over one Rust ``VecEnv``.
+
+Autoreset: ``AutoresetMode.SAME_STEP``, because that is what the Rust ``VecEnv`` does (and
+Stable-Baselines3's convention). A copy whose episode ends in a step is reset in that same
+step: its row of the returned observations is the first observation of the next episode, its
+reward and terminated/truncated flags are those of the step that ended the episode, and
+``infos["final_obs"]`` (masked by ``infos["_final_obs"]``) holds the observation the episode
+ended on, with ``infos["final_info"]`` likewise. This is the layout Gymnasium's
+``SyncVectorEnv(..., autoreset_mode=AutoresetMode.SAME_STEP)`` produces. When an episode ends,
+``infos["episode"] = {"r": return, "l": length}`` (masked by ``infos["_episode"]``) as well.
+
+Buffers: ``reset`` and ``step`` return the *same* numpy arrays every call (observations,
+rewards, terminations, truncations and the arrays in ``infos``), overwritten in place by the
+next ``reset``/``step``; nothing is allocated for them per step. Callers that keep results past
+the next call must copy them (``np.copy``), and must not read or write them from another thread
+while a step runs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from dojo_envs import _core
+from dojo_envs._common import (
+    box,
+    check_render_mode,
+    check_seed,
+    goal_views,
+    observation_space,
+    rewards_for,
+)
+
+
+class DojoVectorEnv(VectorEnv):
+    """``num_envs`` copies of one dojo environment, stepped together in Rust (GIL released)."""
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self, dojo_id: str, num_envs: int, render_mode: str | None = None, **params: Any
+    ) -> None:
+        """Makes ``num_envs`` copies of Rust environment ``dojo_id`` with its parameters."""
+        check_render_mode(render_mode)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self._core = _core.VecEnv(dojo_id, int(num_envs), **params)
+        spec = self._core.spec()
+        self.num_envs = int(num_envs)
+        self.render_mode = None
+        self.single_observation_space = observation_space(spec)
+        self.single_action_space = box(spec["action_low"], spec["action_high"])
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._goal = spec["goal"]
+
+        b = self._core.buffers()
+        self._actions = b["actions"]
+        self._rewards = b["rewards"]
+        self._terminated = b["terminated"]
+        self._truncated = b["truncated"]
+        done = b["done"]
+        final_info: dict[str, Any] = {}
+        self._step_info: dict[str, Any] = {}
+        self._reset_info: dict[str, Any] = {}
+        if self._goal is None:
+            self._observations: Any = b["observations"]
+            final_obs: Any = b["final_observations"]
+        else:
+            self._observations = goal_views(b["observations"], self._goal)
+            final_obs = goal_views(b["final_observations"], self._goal)
+            all_true = np.ones(self.num_envs, dtype=bool)
+            success = {"is_success": b["is_success"], "_is_success": all_true}
+            self._step_info.update(success)
+            self._reset_info.update(success)
+            final_info.update({"is_success": b["final_is_success"], "_is_success": done})
+        # The layout Gymnasium's SyncVectorEnv gives in SAME_STEP mode (see the module doc).
+        self._done_info = {
+            "final_obs": final_obs,
+            "_final_obs": done,
+            "final_info": final_info,
+            "_final_info": done,
+            "episode": {"r": b["episode_returns"], "l": b["episode_lengths"]},
+            "_episode": done,
+        }
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Resets every copy; with ``seed``, copy ``i`` is seeded with ``seed + i``."""
+        if isinstance(seed, (list, tuple)):
+            raise ValueError("dojo seeds copy i with seed + i; pass one integer seed, not a list")
+        if options:
+            raise ValueError(f"dojo's vectorised reset takes no options, got {sorted(options)}")
+        super().reset(seed=seed)
+        self._core.reset(check_seed(seed))
+        return self._observations, dict(self._reset_info)
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Steps every copy with its row of ``actions`` (``[num_envs, act_dim]``)."""
+        if np.shape(actions) != self._actions.shape:
+            raise ValueError(
+                f"actions have shape {np.shape(actions)}; expected {self._actions.shape}"
+            )
+        np.copyto(self._actions, actions, casting="same_kind")
+        infos = dict(self._step_info)
+        if self._core.step():
+            infos.update(self._done_info)
+        return self._observations, self._rewards, self._terminated, self._truncated, infos
+
+    def compute_reward(
+        self, achieved_goal: Any, desired_goal: Any, info: Any = None
+    ) -> float | np.ndarray:
+        """The goal environment's reward for goal pairs, batched over leading axes."""
+        if self._goal is None:
+            raise ValueError("compute_reward: not a goal environment")
+        return rewards_for(self._core, self._goal, achieved_goal, desired_goal)
+
+    def save_state(self) -> bytes:
+        """The state of every copy; ``load_state`` of it makes later steps bit-identical."""
+        return self._core.save_state()
+
+    def load_state(self, state: bytes) -> None:
+        """Restores a ``save_state`` of an identically made vectorised environment."""
+        self._core.load_state(state)
+
+
+def make_vec(env_id: str, num_envs: int, **params: Any) -> DojoVectorEnv:
+    """``num_envs`` copies of ``env_id`` (``dojo/`` prefix optional) with Rust parameters.
+
+    The Rust ``max_episode_steps`` parameter is the time limit here (no TimeLimit wrapper).
+    """
+    return DojoVectorEnv(env_id.removeprefix("dojo/"), num_envs, **params)
+
+
+def vector_entry_point(
+    num_envs: int, dojo_id: str, gymnasium_time_limit: bool = True, **params: Any
+) -> DojoVectorEnv:
+    """``gymnasium.make_vec``'s entry point; Gymnasium passes the time limit as a parameter."""
+    del gymnasium_time_limit  # the vectorised env always applies the Rust limit
+    return DojoVectorEnv(dojo_id, num_envs, **params)
