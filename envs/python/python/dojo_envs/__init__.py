@@ -16,10 +16,20 @@ from typing import Any
 import gymnasium
 
 from dojo_envs import _core
+from dojo_envs._common import RenderModeNotAvailable
 from dojo_envs.env import DojoEnv, DojoGoalEnv
 from dojo_envs.vector import DojoVectorEnv, make_vec
 
-__all__ = ["ENV_IDS", "DojoEnv", "DojoGoalEnv", "DojoVectorEnv", "make", "make_vec", "params"]
+__all__ = [
+    "ENV_IDS",
+    "DojoEnv",
+    "DojoGoalEnv",
+    "DojoVectorEnv",
+    "RenderModeNotAvailable",
+    "make",
+    "make_vec",
+    "params",
+]
 
 _REGISTRY: dict[str, dict[str, Any]] = {e["id"]: e for e in _core.registry()}
 

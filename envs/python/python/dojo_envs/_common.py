@@ -11,10 +11,19 @@ from gymnasium import spaces
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
 
+class RenderModeNotAvailable(ValueError, TypeError):
+    """A render mode other than ``None``: dojo-envs does not draw frames yet.
+
+    Also a ``TypeError``, which is how an environment that takes no render mode fails, so
+    that callers that try ``render_mode="rgb_array"`` first and fall back on ``TypeError``
+    (Stable-Baselines3's ``make_vec_env``) get a working environment.
+    """
+
+
 def check_render_mode(render_mode: str | None) -> None:
     """Accepts only ``None``: dojo-envs does not draw frames yet (another issue)."""
     if render_mode is not None:
-        raise ValueError(
+        raise RenderModeNotAvailable(
             f"render_mode={render_mode!r} is not available yet: dojo-envs does not render "
             "frames so far; only render_mode=None is accepted"
         )

@@ -62,6 +62,7 @@ class DojoEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         """Starts an episode; ``seed`` reseeds the Rust generator, ``None`` continues it."""
+        seed = check_seed(seed)  # before Gymnasium's check, for the message naming the range
         super().reset(seed=seed)
         options = dict(options or {})
         state = options.pop("state", None)
@@ -69,7 +70,7 @@ class DojoEnv(gymnasium.Env):
             raise ValueError(f"unknown reset options {sorted(options)}; dojo takes only 'state'")
         if state is not None:
             state = [float(x) for x in np.asarray(state, dtype=np.float64).ravel()]
-        obs = self._core.reset(check_seed(seed), state)
+        obs = self._core.reset(seed, state)
         return self._observation(obs), self._info()
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:

@@ -6,7 +6,9 @@ step: its row of the returned observations is the first observation of the next 
 reward and terminated/truncated flags are those of the step that ended the episode, and
 ``infos["final_obs"]`` (masked by ``infos["_final_obs"]``) holds the observation the episode
 ended on, with ``infos["final_info"]`` likewise. This is the layout Gymnasium's
-``SyncVectorEnv(..., autoreset_mode=AutoresetMode.SAME_STEP)`` produces. When an episode ends,
+``SyncVectorEnv(..., autoreset_mode=AutoresetMode.SAME_STEP)`` produces: ``final_obs`` is an
+object array with copy ``i``'s last observation (an array, or a dict for goal envs) where it
+ended and ``None`` elsewhere. When an episode ends,
 ``infos["episode"] = {"r": return, "l": length}`` (masked by ``infos["_episode"]``) as well.
 
 Buffers: ``reset`` and ``step`` return the *same* numpy arrays every call (observations,
@@ -64,16 +66,22 @@ class DojoVectorEnv(VectorEnv):
         self._rewards = b["rewards"]
         self._terminated = b["terminated"]
         self._truncated = b["truncated"]
-        done = b["done"]
+        self._done = done = b["done"]
         final_info: dict[str, Any] = {}
         self._step_info: dict[str, Any] = {}
         self._reset_info: dict[str, Any] = {}
+        final = b["final_observations"]
+        # final_obs as SyncVectorEnv has it: row views made once, put in place per ended step.
+        self._final_rows = np.empty(self.num_envs, dtype=object)
+        self._final_obs = np.full(self.num_envs, None, dtype=object)
         if self._goal is None:
             self._observations: Any = b["observations"]
-            final_obs: Any = b["final_observations"]
+            for i in range(self.num_envs):
+                self._final_rows[i] = final[i]
         else:
             self._observations = goal_views(b["observations"], self._goal)
-            final_obs = goal_views(b["final_observations"], self._goal)
+            for i in range(self.num_envs):
+                self._final_rows[i] = goal_views(final[i], self._goal)
             all_true = np.ones(self.num_envs, dtype=bool)
             success = {"is_success": b["is_success"], "_is_success": all_true}
             self._step_info.update(success)
@@ -81,7 +89,7 @@ class DojoVectorEnv(VectorEnv):
             final_info.update({"is_success": b["final_is_success"], "_is_success": done})
         # The layout Gymnasium's SyncVectorEnv gives in SAME_STEP mode (see the module doc).
         self._done_info = {
-            "final_obs": final_obs,
+            "final_obs": self._final_obs,
             "_final_obs": done,
             "final_info": final_info,
             "_final_info": done,
@@ -97,8 +105,9 @@ class DojoVectorEnv(VectorEnv):
             raise ValueError("dojo seeds copy i with seed + i; pass one integer seed, not a list")
         if options:
             raise ValueError(f"dojo's vectorised reset takes no options, got {sorted(options)}")
+        seed = check_seed(seed)
         super().reset(seed=seed)
-        self._core.reset(check_seed(seed))
+        self._core.reset(seed)
         return self._observations, dict(self._reset_info)
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -110,6 +119,9 @@ class DojoVectorEnv(VectorEnv):
         np.copyto(self._actions, actions, casting="same_kind")
         infos = dict(self._step_info)
         if self._core.step():
+            # In place (no allocation): the ended copies' rows, None for the others.
+            self._final_obs.fill(None)
+            np.copyto(self._final_obs, self._final_rows, where=self._done)
             infos.update(self._done_info)
         return self._observations, self._rewards, self._terminated, self._truncated, infos
 
