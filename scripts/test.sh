@@ -43,4 +43,25 @@ if [ "$pytest_status" -eq 5 ]; then
     echo "ERROR: pytest collected no Python client tests"
     exit 1
 fi
+[ "$pytest_status" -eq 0 ] || exit "$pytest_status"
+
+echo "== Python environments: pip install ./envs/python[test] into .venv, lint, pytest"
+# envs/python is its own Cargo workspace (the root one must build without a Python), so its
+# Rust is formatted and linted here. The `test` extra is pytest and Stable-Baselines3, whose
+# PyTorch from PyPI is the CUDA build (about 5.5 GB installed, 4 minutes the first time);
+# pip keeps it in .venv, so later runs only rebuild this package.
+(cd envs/python && cargo fmt --check && cargo clippy --release --all-targets -- -D warnings)
+.venv/bin/pip install --quiet ruff
+.venv/bin/ruff check envs/python
+.venv/bin/ruff format --check envs/python
+.venv/bin/pip install --quiet "./envs/python[test]"  # always rebuilds the local package
+set +e
+# The equivalence test runs the Rust example python_trajectories (cargo run --release).
+(cd envs/python && ../../.venv/bin/python -m pytest -q -p no:cacheprovider tests)
+pytest_status=$?
+set -e
+if [ "$pytest_status" -eq 5 ]; then
+    echo "ERROR: pytest collected no Python environment tests"
+    exit 1
+fi
 exit "$pytest_status"
