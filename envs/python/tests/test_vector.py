@@ -172,10 +172,12 @@ def test_step_releases_the_gil():
     try:
         running.wait()
         tries = []
+        venv.step(actions)  # fills the action buffer the core steps with below
         for _ in range(5):
+            # The Rust step alone: numpy calls in the Python wrapper release the GIL themselves.
             before = ticks
             started = time.perf_counter()
-            venv.step(actions)
+            venv._core.step()
             tries.append((ticks - before, time.perf_counter() - started))
             if tries[-1][0] > 0:
                 break
