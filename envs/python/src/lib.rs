@@ -513,14 +513,19 @@ impl PyVecEnv {
         let env = env.get_mut().map_err(poisoned)?;
         let actions: &[f32] = action_copy;
         let step = py.detach(|| env.step(actions)).map_err(env_error)?;
-        // SAFETY (all blocks below): arrays created by `new`, GIL held, each borrowed once at a
-        // time (see `owned_slice`).
+        // Every `owned_slice` below is on an array created by `new`, with the GIL held, one
+        // at a time: the contract `owned_slice` states.
+        // SAFETY: as stated above.
         unsafe { owned_slice(observations.bind(py))? }.copy_from_slice(step.observations);
+        // SAFETY: as stated above.
         unsafe { owned_slice(rewards.bind(py))? }.copy_from_slice(step.rewards);
+        // SAFETY: as stated above.
         unsafe { owned_slice(terminated.bind(py))? }.copy_from_slice(step.terminated);
+        // SAFETY: as stated above.
         unsafe { owned_slice(truncated.bind(py))? }.copy_from_slice(step.truncated);
         let mut any_done = false;
         {
+            // SAFETY: as stated above.
             let out = unsafe { owned_slice(done.bind(py))? };
             for (i, d) in out.iter_mut().enumerate() {
                 *d = step.done(i);
@@ -528,18 +533,23 @@ impl PyVecEnv {
             }
         }
         if any_done {
+            // SAFETY: as stated above.
             unsafe { owned_slice(final_observations.bind(py))? }
                 .copy_from_slice(step.final_observations);
+            // SAFETY: as stated above.
             unsafe { owned_slice(episode_returns.bind(py))? }.copy_from_slice(step.episode_returns);
+            // SAFETY: as stated above.
             let lengths = unsafe { owned_slice(episode_lengths.bind(py))? };
             for (o, l) in lengths.iter_mut().zip(step.episode_lengths) {
                 *o = i64::from(*l);
             }
         }
         if let Some(goal) = goal {
+            // SAFETY: as stated above.
             let succ = unsafe { owned_slice(is_success.bind(py))? };
             successes(goal, step.observations, *obs_dim, succ);
             if any_done {
+                // SAFETY: as stated above.
                 let succ = unsafe { owned_slice(final_is_success.bind(py))? };
                 successes(goal, step.final_observations, *obs_dim, succ);
             }
