@@ -15,10 +15,11 @@
 //! "the message starts with the path of a field that is wrong". Where the docs leave an
 //! outcome open the model allows each reading. On every reply it also checks: never INTERNAL,
 //! UNKNOWN, UNIMPLEMENTED or UNAVAILABLE; every non-OK reply within 100 ms (300 ms for a body
-//! past the 4 MiB limit, whose upload is counted); messages at most 2048 bytes, quoting at most 200 characters of any value sent; well-formed OK replies
-//! (listing order and filters, stream sequence numbers, finite actions, the spec as submitted),
-//! and that a job fails only by diverging. Every accepted job is stopped by the worker that
-//! started it a few requests later, and StopJob must return it ended within its bound: 3 s,
+//! past the 4 MiB limit, whose upload is counted); messages at most 2048 bytes, quoting at
+//! most 200 characters of any value sent; well-formed OK replies (listing order and filters,
+//! stream sequence numbers, finite actions, the spec as submitted), and that a job fails only
+//! by diverging. Every accepted job is stopped by the worker that started it a few requests
+//! later, and StopJob must return it ended within its bound: 3 s,
 //! plus the time to write a checkpoint of the job's estimated size, plus one large gradient
 //! step for a job the model cannot call small. One job in three is paused by its worker before
 //! (at once, or after it ran), and two of those are resumed before the stop: PauseJob must
