@@ -19,43 +19,12 @@ type Client = pb::dojo_service_client::DojoServiceClient<Channel>;
 /// An improvement no Pendulum return can make (returns are within [-16.3 * 200, 0]).
 const UNBEATABLE: f64 = 1e9;
 
-fn ended(job: &pb::Job) -> bool {
-    [
-        pb::JobState::Succeeded,
-        pb::JobState::Stopped,
-        pb::JobState::Failed,
-    ]
-    .iter()
-    .any(|&s| is(job, s))
-}
-
 /// The evaluations of a stream as (step, mean).
 fn evaluations(events: &[pb::MetricEvent]) -> Vec<(u64, f64)> {
     events
         .iter()
         .filter_map(|e| match &e.event {
             Some(E::Evaluation(v)) => Some((v.total_steps, v.mean_return)),
-            _ => None,
-        })
-        .collect()
-}
-
-/// The steps of a stream's checkpoint events.
-fn checkpoint_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
-    events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Some(E::Checkpoint(c)) => Some(c.total_steps),
-            _ => None,
-        })
-        .collect()
-}
-
-fn reasons(events: &[pb::MetricEvent]) -> Vec<String> {
-    events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Some(E::StateChange(s)) => Some(s.reason.clone()),
             _ => None,
         })
         .collect()

@@ -57,42 +57,12 @@ fn with_hyperparam(mut spec: pb::JobSpec, name: &str, value: prost_types::Value)
     spec
 }
 
-fn ended(job: &pb::Job) -> bool {
-    [
-        pb::JobState::Succeeded,
-        pb::JobState::Stopped,
-        pb::JobState::Failed,
-    ]
-    .iter()
-    .any(|&s| is(job, s))
-}
-
 /// The evaluations of a stream as (step, mean, std).
 fn evaluations(events: &[pb::MetricEvent]) -> Vec<(u64, f64, f64)> {
     events
         .iter()
         .filter_map(|e| match &e.event {
             Some(E::Evaluation(v)) => Some((v.total_steps, v.mean_return, v.std_return)),
-            _ => None,
-        })
-        .collect()
-}
-
-fn checkpoint_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
-    events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Some(E::Checkpoint(c)) => Some(c.total_steps),
-            _ => None,
-        })
-        .collect()
-}
-
-fn reasons(events: &[pb::MetricEvent]) -> Vec<String> {
-    events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Some(E::StateChange(s)) => Some(s.reason.clone()),
             _ => None,
         })
         .collect()

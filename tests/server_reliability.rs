@@ -32,16 +32,6 @@ fn evaluation_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
         .collect()
 }
 
-fn checkpoint_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
-    events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Some(pb::metric_event::Event::Checkpoint(m)) => Some(m.total_steps),
-            _ => None,
-        })
-        .collect()
-}
-
 /// A Pendulum-v1 job of `algo` with `hyperparams`, for `total_steps`.
 fn pendulum(
     algo: &str,

@@ -177,6 +177,39 @@ pub fn is(job: &pb::Job, state: pb::JobState) -> bool {
     job.state == state as i32
 }
 
+/// Whether `job` has ended: SUCCEEDED, STOPPED or FAILED (a PAUSED job has not).
+pub fn ended(job: &pb::Job) -> bool {
+    [
+        pb::JobState::Succeeded,
+        pb::JobState::Stopped,
+        pb::JobState::Failed,
+    ]
+    .iter()
+    .any(|&s| is(job, s))
+}
+
+/// The steps of the checkpoint events among `events`.
+pub fn checkpoint_steps(events: &[pb::MetricEvent]) -> Vec<u64> {
+    events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Some(pb::metric_event::Event::Checkpoint(c)) => Some(c.total_steps),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The reasons of the state changes among `events`, in order.
+pub fn reasons(events: &[pb::MetricEvent]) -> Vec<String> {
+    events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Some(pb::metric_event::Event::StateChange(s)) => Some(s.reason.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
 /// The episode events among `events`.
 pub fn episodes(events: &[pb::MetricEvent]) -> Vec<pb::EpisodeEvent> {
     events
