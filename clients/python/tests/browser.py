@@ -52,9 +52,12 @@ def start_browser(profile: Path) -> WebDriver:
     return driver
 
 
-def colour_pixels(driver: WebDriver, colour: str, tolerance: int = 40) -> int:
-    """How many pixels of the curve canvas are within `tolerance` of `colour` (per channel)."""
-    png = driver.find_element(By.ID, "curves").screenshot_as_png
+def colour_pixels(
+    driver: WebDriver, colour: str, tolerance: int = 40, canvas: str = "curves"
+) -> int:
+    """How many pixels of a canvas (the curves by default) are within `tolerance` of `colour`
+    (per channel)."""
+    png = driver.find_element(By.ID, canvas).screenshot_as_png
     image = Image.open(io.BytesIO(png)).convert("RGB")
     r0, g0, b0 = hex_rgb(colour)
     data = image.tobytes()

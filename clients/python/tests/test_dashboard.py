@@ -201,6 +201,46 @@ def test_start_watch_compare_pause_and_stop(
         client.stop_job(other.job_id)
 
 
+#: Pendulum's rod, as dojo-envs draws it (Gymnasium's colour).
+ROD = "#cc4d4d"
+
+
+def test_watch_plays_the_jobs_episode_in_real_time(
+    dash_server: DojoServer, browser: WebDriver
+) -> None:
+    with Client(dash_server.address, timeout=60) as client:
+        job = client.start_job("sac", "Pendulum-v1", 1200, seed=5, hyperparams=TINY_SAC)
+        job = client.wait(job.job_id, timeout=120)
+        assert job.state is JobState.SUCCEEDED
+        # What the page must show: seed 0 of the job's latest policy, as any client gets it.
+        expected = client.render(job.job_id, seed=0)
+    browser.get(f"http://{dash_server.address}/")
+    wait_for(browser, "the job's row", lambda: job.job_id in row_ids(browser))
+    caption = browser.find_element(By.ID, "episode-caption")
+    assert caption.text == "No episode yet."
+    click(browser, job.job_id, ".watch")
+    wait_for(browser, "the episode's caption", lambda: "frame" in caption.text)
+    assert caption.text.startswith(
+        f"{job.job_id} on Pendulum-v1, the policy of step {expected.policy_step}, seed 0: "
+        f"return {expected.episode_return:.1f} in 200 steps (truncated)"
+    ), caption.text
+    canvas = browser.find_element(By.ID, "episode")
+    assert canvas.get_attribute("data-job") == job.job_id
+
+    def frame() -> int:
+        return int(canvas.get_attribute("data-frame") or -1)
+
+    # Real time: 200 steps of 0.05 s play in 10 s, so a second moves it about 20 frames.
+    first = frame()
+    picture = canvas.screenshot_as_png
+    wait_for(browser, "later frames", lambda: frame() >= first + 10, timeout=10)
+    assert canvas.screenshot_as_png != picture  # the rod moved
+    assert colour_pixels(browser, ROD, canvas="episode") > 500
+    # A finished job's episode plays again: the frame index comes back to the start.
+    wait_for(browser, "the replay", lambda: frame() < first + 10, timeout=20)
+    assert "seed 0:" in caption.text  # the same episode, since the policy did not change
+
+
 def test_token_is_required_and_the_page_says_why(
     token_server: DojoServer, browser: WebDriver
 ) -> None:

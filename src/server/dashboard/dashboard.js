@@ -220,52 +220,103 @@ async function refreshJobs() {
   renderJobs();
 }
 
+/** The table's rows by job id. A row is made once and then updated in place, so a click or a
+ * hover that lands during a refresh is not lost to a rebuilt row. */
+const rows = new Map();
+
+/** Makes a job's row: its cells, filled by `updateRow`. */
+function makeRow(id) {
+  const row = el("tr");
+  row.dataset.job = id;
+  const pick = el("input");
+  pick.type = "checkbox";
+  pick.className = "pick";
+  pick.addEventListener("change", () => toggleCurve(id, pick));
+  const pickCell = el("td");
+  pickCell.append(pick);
+  const bar = el("div", undefined, "bar");
+  const fill = el("div", undefined, "fill");
+  const steps = el("span", undefined, "steps");
+  bar.append(fill, steps);
+  const progress = el("td", undefined, "progress");
+  progress.append(bar);
+  const cells = {
+    pick, fill, steps,
+    name: el("td"), what: el("td"), state: el("td"), mean: el("td", undefined, "num mean"),
+    eval: el("td", undefined, "num eval"), labels: el("td", undefined, "labels"),
+    actions: el("td", undefined, "actions"), actionsFor: null,
+  };
+  row.append(pickCell, el("td", id, "id"), cells.name, cells.what, cells.state, progress,
+    cells.mean, cells.eval, cells.labels, cells.actions);
+  return { row, cells };
+}
+
+/** Sets an element's text only when it changed, so unchanged cells are left alone. */
+function setText(element, text) {
+  if (element.textContent !== text) element.textContent = text;
+}
+
+/** Brings a row up to date with the job. */
+function updateRow({ cells }, job) {
+  const id = job.jobId;
+  const spec = job.spec || {};
+  cells.pick.checked = curves.has(id);
+  setText(cells.name, spec.name || "");
+  setText(cells.what, `${spec.envId} · ${spec.algo}`);
+  setText(cells.state, job.state.replace("JOB_STATE_", ""));
+  cells.state.className = `state state-${job.state}`;
+  const total = spec.totalSteps || 0;
+  cells.fill.style.width = `${total ? Math.min(100, (100 * job.stepsDone) / total) : 0}%`;
+  setText(cells.steps, `${job.stepsDone} / ${total}`);
+  setText(cells.mean, fmt(job.mean_100));
+  const ev = job.lastEvaluation;
+  setText(cells.eval, ev ? `${fmt(ev.meanReturn)} ± ${fmt(ev.stdReturn)} at ${ev.totalSteps}` : "–");
+  // Sorted by key: a protobuf map has no order, and rows should not shuffle between refreshes.
+  const labels = Object.entries(spec.labels || {}).sort(([a], [b]) => (a < b ? -1 : a > b ? 1 : 0));
+  setText(cells.labels, labels.map(([k, v]) => `${k}=${v}`).join(", "));
+  // The buttons are remade only when what they can do changes.
+  const actionsFor = TERMINAL.has(job.state) ? `ended ${job.reason}` : job.state;
+  if (cells.actionsFor === actionsFor) return;
+  cells.actionsFor = actionsFor;
+  const watch = el("button", "Watch", "watch");
+  watch.title = "play an episode of the job's latest policy below";
+  watch.addEventListener("click", () => watchEpisode(id));
+  cells.actions.replaceChildren(watch);
+  if (!TERMINAL.has(job.state)) {
+    const paused = job.state === "JOB_STATE_PAUSED";
+    const pause = el("button", paused ? "Resume" : "Pause", paused ? "resume" : "pause");
+    pause.addEventListener("click", () => control(paused ? "ResumeJob" : "PauseJob", id));
+    const stop = el("button", "Stop", "stop");
+    stop.addEventListener("click", () => control("StopJob", id));
+    cells.actions.append(pause, stop);
+  } else if (job.reason) {
+    cells.actions.append(el("span", job.reason, "reason"));
+  }
+}
+
+/** Shows the last ListJobs in the table, in its order. */
 function renderJobs() {
   const body = $("jobs").tBodies[0];
-  body.replaceChildren();
   $("no-jobs").hidden = jobs.length > 0;
-  for (const job of jobs) {
-    const id = job.jobId;
-    const spec = job.spec || {};
-    const row = el("tr");
-    row.dataset.job = id;
-    const pick = el("input");
-    pick.type = "checkbox";
-    pick.className = "pick";
-    pick.checked = curves.has(id);
-    pick.addEventListener("change", () => toggleCurve(id, pick));
-    const pickCell = el("td");
-    pickCell.append(pick);
-    row.append(pickCell, el("td", id, "id"), el("td", spec.name || ""),
-      el("td", `${spec.envId} · ${spec.algo}`));
-    row.append(el("td", job.state.replace("JOB_STATE_", ""), `state state-${job.state}`));
-    const total = spec.totalSteps || 0;
-    const bar = el("div", undefined, "bar");
-    const fill = el("div", undefined, "fill");
-    fill.style.width = `${total ? Math.min(100, (100 * job.stepsDone) / total) : 0}%`;
-    bar.append(fill, el("span", `${job.stepsDone} / ${total}`, "steps"));
-    const barCell = el("td", undefined, "progress");
-    barCell.append(bar);
-    row.append(barCell, el("td", fmt(job.mean_100), "num mean"));
-    const ev = job.lastEvaluation;
-    row.append(el("td", ev ? `${fmt(ev.meanReturn)} ± ${fmt(ev.stdReturn)} at ${ev.totalSteps}` : "–",
-      "num eval"));
-    // Sorted by key: a protobuf map has no order, and rows should not shuffle between refreshes.
-    const labels = Object.entries(spec.labels || {}).sort(([a], [b]) => (a < b ? -1 : a > b ? 1 : 0));
-    row.append(el("td", labels.map(([k, v]) => `${k}=${v}`).join(", "), "labels"));
-    const actions = el("td", undefined, "actions");
-    if (!TERMINAL.has(job.state)) {
-      const paused = job.state === "JOB_STATE_PAUSED";
-      const pause = el("button", paused ? "Resume" : "Pause", paused ? "resume" : "pause");
-      pause.addEventListener("click", () => control(paused ? "ResumeJob" : "PauseJob", id));
-      const stop = el("button", "Stop", "stop");
-      stop.addEventListener("click", () => control("StopJob", id));
-      actions.append(pause, stop);
-    } else if (job.reason) {
-      actions.textContent = job.reason;
+  const listed = new Set(jobs.map((job) => job.jobId));
+  for (const [id, entry] of rows) {
+    if (!listed.has(id)) {
+      entry.row.remove();
+      rows.delete(id);
     }
-    row.append(actions);
-    body.append(row);
+  }
+  let previous = null;
+  for (const job of jobs) {
+    let entry = rows.get(job.jobId);
+    if (!entry) {
+      entry = makeRow(job.jobId);
+      rows.set(job.jobId, entry);
+    }
+    updateRow(entry, job);
+    // Moved only when out of place: a moved row keeps its elements.
+    const expected = previous ? previous.nextSibling : body.firstChild;
+    if (expected !== entry.row) body.insertBefore(entry.row, expected);
+    previous = entry.row;
   }
 }
 
@@ -436,6 +487,109 @@ function draw() {
       g.beginPath();
       g.arc(sx(x), sy(y), 4, 0, 2 * Math.PI);
       g.fill();
+    }
+  }
+}
+
+/** The episode on the canvas: the job, its frames and the seed they were played with.
+ * `generation` tells a superseded RenderEpisode reply (another Watch was pressed) from the
+ * current one; `stepsAt` is the job's step count when it was asked for. */
+const player = { jobId: null, reply: null, seed: 0, startedAt: 0, generation: 0, stepsAt: 0 };
+/** Longest side of the episode canvas, in pixels. */
+const EPISODE_SIDE = 480;
+/** How long the last frame stays before the episode plays again, in ms. */
+const EPISODE_HOLD_MS = 1000;
+
+/** Asks the server for an episode of the job's latest policy and plays it. */
+async function watchEpisode(jobId) {
+  const generation = ++player.generation;
+  const seed = player.jobId === jobId ? player.seed + 1 : 0;
+  const stepsAt = jobs.find((j) => j.jobId === jobId)?.stepsDone ?? 0;
+  $("episode-caption").textContent = `Rendering an episode of ${jobId}...`;
+  try {
+    const reply = await unary("RenderEpisode", {
+      jobId, seed, policy: "POLICY_CHOICE_CURRENT", format: "RENDER_FORMAT_FRAMES",
+    });
+    if (generation !== player.generation) return;
+    if (!reply.frames.length) throw new Error("the reply has no frames");
+    Object.assign(player, { jobId, reply, seed, stepsAt, startedAt: performance.now() });
+    const view = reply.frames[0];
+    const aspect = (view.yMax - view.yMin) / (view.xMax - view.xMin);
+    const canvas = $("episode");
+    canvas.width = aspect > 1 ? Math.round(EPISODE_SIDE / aspect) : EPISODE_SIDE;
+    canvas.height = aspect > 1 ? EPISODE_SIDE : Math.round(EPISODE_SIDE * aspect);
+    canvas.dataset.job = jobId;
+    requestAnimationFrame(() => playFrame(generation));
+  } catch (e) {
+    if (generation !== player.generation) return;
+    player.jobId = null;
+    $("episode-caption").textContent = `Cannot render ${jobId}: ${e.message}`;
+  }
+}
+
+/** Draws the frame due now; after the last one, plays the next episode (a newer policy) or
+ * this one again. */
+function playFrame(generation) {
+  if (generation !== player.generation) return;
+  const { reply } = player;
+  const elapsed = performance.now() - player.startedAt;
+  const index = Math.min(reply.frames.length - 1, Math.floor(elapsed / (1000 * reply.dt)));
+  drawFrame($("episode"), reply.frames[index]);
+  $("episode").dataset.frame = String(index);
+  const policy = reply.randomPolicy ? "a random policy" : `the policy of step ${reply.policyStep}`;
+  const end = reply.terminated ? "terminated" : reply.truncated ? "truncated" : "ended";
+  setText($("episode-caption"), `${player.jobId} on ${reply.envId}, ${policy}, seed ` +
+    `${player.seed}: return ${fmt(reply.episodeReturn)} in ${reply.steps} steps (${end}); ` +
+    `frame ${index} of ${reply.frames.length - 1}`);
+  if (elapsed < 1000 * reply.dt * reply.frames.length + EPISODE_HOLD_MS) {
+    requestAnimationFrame(() => playFrame(generation));
+    return;
+  }
+  const job = jobs.find((j) => j.jobId === player.jobId);
+  if (job && job.stepsDone > player.stepsAt) {
+    watchEpisode(player.jobId);
+  } else {
+    player.startedAt = performance.now();
+    requestAnimationFrame(() => playFrame(generation));
+  }
+}
+
+/** 0xRRGGBBAA as a CSS colour. */
+function rgba(color) {
+  const c = color >>> 0;
+  return `rgba(${c >>> 24}, ${(c >>> 16) & 255}, ${(c >>> 8) & 255}, ${(c & 255) / 255})`;
+}
+
+/** Draws a Frame's shapes, back to front, with its view rectangle filling the canvas. */
+function drawFrame(canvas, frame) {
+  const g = canvas.getContext("2d");
+  const scale = canvas.width / (frame.xMax - frame.xMin);
+  const sx = (x) => (x - frame.xMin) * scale;
+  const sy = (y) => (frame.yMax - y) * (canvas.height / (frame.yMax - frame.yMin));
+  g.fillStyle = rgba(frame.background);
+  g.fillRect(0, 0, canvas.width, canvas.height);
+  for (const shape of frame.shapes) {
+    g.fillStyle = g.strokeStyle = rgba(shape.color);
+    g.beginPath();
+    if (shape.geometry === "polygon") {
+      const xy = shape.polygon.xy;
+      for (let i = 0; i + 1 < xy.length; i += 2) {
+        if (i) g.lineTo(sx(xy[i]), sy(xy[i + 1]));
+        else g.moveTo(sx(xy[i]), sy(xy[i + 1]));
+      }
+      g.closePath();
+      g.fill();
+    } else if (shape.geometry === "circle") {
+      const c = shape.circle;
+      g.arc(sx(c.x), sy(c.y), c.radius * scale, 0, 2 * Math.PI);
+      g.fill();
+    } else if (shape.geometry === "line") {
+      const l = shape.line;
+      g.lineWidth = Math.max(1, l.width * scale);
+      g.lineCap = "round";
+      g.moveTo(sx(l.x0), sy(l.y0));
+      g.lineTo(sx(l.x1), sy(l.y1));
+      g.stroke();
     }
   }
 }
