@@ -4,6 +4,17 @@
 //!
 //! The checker (kink-aware central differences, 2-norm relative error below 1e-2) is shared with
 //! `ppo_losses.rs` in `gradcheck_common`.
+//!
+//! The `*_in_bf16` checks run the analytic gradient with the networks' products in bf16 on the
+//! AMX tiles and compare it with central differences of the exact f32 loss (the networks'
+//! `f32_copy`: a bf16 forward pass is piecewise constant at the scale of its rounding, so its
+//! own differences mean nothing). Their tolerance is derived from the products' bound: a bf16
+//! product's element is within `2 * 2^-8 * sum |a| |b|` of the exact one (each operand rounds
+//! by 2^-8 relative, f32 accumulation adds far less), i.e. 2^-7 relative where the terms do not
+//! cancel, and errors of the products on the gradient's path add to first order. So the
+//! tolerance is the f32 check's 1e-2 plus `P * 2^-7`, `P` counting the bf16 products that feed
+//! the gradient (forward and backward through each bf16 layer, stated per test). Where this
+//! CPU lacks AMX-BF16 they print `SKIPPED <name>: <reason>` and pass, naming what did not run.
 
 use dojo::algo::noise::LearnRng;
 use dojo::algo::policy::{
@@ -11,7 +22,7 @@ use dojo::algo::policy::{
 };
 use dojo::algo::sac::{ActorScratch, sac_actor_backward, temperature_loss};
 use dojo::algo::td3::{actor_loss_backward, critic_mse_backward};
-use dojo::nn::{Mlp, MlpCache};
+use dojo::nn::{Mlp, MlpCache, Precision, detect_amx};
 use rand::SeedableRng;
 
 mod gradcheck_common;
@@ -21,15 +32,34 @@ const D: usize = 3;
 const A: usize = 2;
 const B: usize = 16;
 const ARCH: [usize; 2] = [16, 16];
+/// Hidden widths of the bf16 checks: two layers (32 -> 48 -> 40) wide enough on both sides to
+/// run in bf16, between f32 ones (the 5-wide input, the narrow outputs).
+const BF16_ARCH: [usize; 3] = [32, 48, 40];
+/// A bf16 product's relative error where its terms do not cancel (see the module doc).
+const BF16_PRODUCT: f64 = 1.0 / 128.0;
 
 fn rng() -> LearnRng {
     LearnRng::seed_from_u64(11)
 }
 
-#[test]
-fn critic_regression_gradient() {
+/// The network in `precision`; `None`, after saying so, where bf16 cannot run here.
+fn in_precision(mut net: Mlp, precision: Precision, test: &str) -> Option<Mlp> {
+    if precision == Precision::Bf16
+        && let Err(reason) = detect_amx()
+    {
+        println!("SKIPPED {test}: {reason}");
+        return None;
+    }
+    net.set_precision(precision).expect("detected above");
+    Some(net)
+}
+
+fn check_critic_regression(precision: Precision, arch: &[usize], tolerance: f64, test: &str) {
     let mut rng = rng();
-    let mut critic = q_network(D, A, &ARCH, &mut rng).unwrap();
+    let Some(mut critic) = in_precision(q_network(D, A, arch, &mut rng).unwrap(), precision, test)
+    else {
+        return;
+    };
     let x = uniform(&mut rng, B * (D + A), 1.0);
     let y = uniform(&mut rng, B, 1.0);
     let mut cache = MlpCache::new(&critic, B);
@@ -37,32 +67,63 @@ fn critic_regression_gradient() {
     for scale in [1.0, 0.5] {
         critic_mse_backward(&mut critic, &mut cache, &x, &y, &mut d_q, B, scale);
         let analytic = critic.grads().to_vec();
-        let numeric = numeric_grad(&critic, |net| {
+        let numeric = numeric_grad(&critic.f32_copy(), |net| {
             let mut c = net.clone();
             let mut cache = MlpCache::new(&c, B);
             critic_mse_backward(&mut c, &mut cache, &x, &y, &mut [0.0; B], B, scale).0
         });
-        let err = rel_error("critic loss", &analytic, &numeric);
+        if precision == Precision::Bf16 {
+            // The products did run in bf16: the f32 network's gradient is not the same.
+            let mut f32_critic = critic.f32_copy();
+            let mut cache = MlpCache::new(&f32_critic, B);
+            critic_mse_backward(&mut f32_critic, &mut cache, &x, &y, &mut [0.0; B], B, scale);
+            assert_ne!(
+                f32_critic.grads(),
+                analytic.as_slice(),
+                "bf16 changed nothing"
+            );
+        }
+        let err = rel_error(&format!("critic loss ({precision})"), &analytic, &numeric);
         assert!(
-            err < 1e-2,
-            "critic loss gradient off by {err:.2e} (scale {scale})"
+            err < tolerance,
+            "critic loss gradient off by {err:.2e} > {tolerance:.2e} (scale {scale}, {precision})"
         );
     }
 }
 
 #[test]
-fn deterministic_actor_gradient_through_critic() {
+fn critic_regression_gradient() {
+    check_critic_regression(Precision::F32, &ARCH, 1e-2, "critic_regression_gradient");
+}
+
+/// bf16 products on the gradient's path: the forward and the weight and input gradients of
+/// each of the two bf16 layers, P = 6.
+#[test]
+fn critic_regression_gradient_in_bf16() {
+    let tolerance = 1e-2 + 6.0 * BF16_PRODUCT;
+    let test = "critic_regression_gradient_in_bf16";
+    check_critic_regression(Precision::Bf16, &BF16_ARCH, tolerance, test);
+}
+
+fn check_actor_through_critic(precision: Precision, arch: &[usize], tolerance: f64, test: &str) {
     let mut rng = rng();
-    let mut actor = deterministic_actor(D, A, &ARCH, &mut rng).unwrap();
-    let critic = q_network(D, A, &ARCH, &mut rng).unwrap();
+    let actor = deterministic_actor(D, A, arch, &mut rng).unwrap();
+    let critic = q_network(D, A, arch, &mut rng).unwrap();
+    let (Some(mut actor), Some(critic)) = (
+        in_precision(actor, precision, test),
+        in_precision(critic, precision, test),
+    ) else {
+        return;
+    };
+    let critic_f32 = critic.f32_copy();
     let obs = uniform(&mut rng, B * D, 1.0);
-    let run = |actor: &mut Mlp| {
+    let run = |actor: &mut Mlp, critic: &Mlp| {
         let mut ac = MlpCache::new(actor, B);
-        let mut cc = MlpCache::new(&critic, B);
+        let mut cc = MlpCache::new(critic, B);
         let (mut q_in, mut d_q, mut d_a) = (vec![0.0; B * (D + A)], vec![0.0; B], vec![0.0; B * A]);
         actor_loss_backward(
             actor,
-            &critic,
+            critic,
             &mut ac,
             &mut cc,
             &obs,
@@ -73,25 +134,46 @@ fn deterministic_actor_gradient_through_critic() {
         )
     };
     let critic_grads_before = critic.grads().to_vec();
-    run(&mut actor);
+    run(&mut actor, &critic);
     assert_eq!(
         critic.grads(),
         critic_grads_before.as_slice(),
         "the critic's grads were touched"
     );
     let analytic = actor.grads().to_vec();
-    let numeric = numeric_grad(&actor, |net| run(&mut net.clone()));
-    let err = rel_error("actor through critic", &analytic, &numeric);
-    assert!(err < 1e-2, "actor-through-critic gradient off by {err:.2e}");
+    let numeric = numeric_grad(&actor.f32_copy(), |net| run(&mut net.clone(), &critic_f32));
+    let err = rel_error(
+        &format!("actor through critic ({precision})"),
+        &analytic,
+        &numeric,
+    );
+    assert!(
+        err < tolerance,
+        "actor-through-critic gradient off by {err:.2e} > {tolerance:.2e} ({precision})"
+    );
 }
 
 #[test]
-fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
+fn deterministic_actor_gradient_through_critic() {
+    let test = "deterministic_actor_gradient_through_critic";
+    check_actor_through_critic(Precision::F32, &ARCH, 1e-2, test);
+}
+
+/// bf16 products on the gradient's path: the critic's two bf16 layers forward and input
+/// gradients (4), the actor's forward and weight and input gradients (6), P = 10.
+#[test]
+fn deterministic_actor_gradient_through_critic_in_bf16() {
+    let tolerance = 1e-2 + 10.0 * BF16_PRODUCT;
+    let test = "deterministic_actor_gradient_through_critic_in_bf16";
+    check_actor_through_critic(Precision::Bf16, &BF16_ARCH, tolerance, test);
+}
+
+fn check_sac_policy(precision: Precision, arch: &[usize], tolerance: f64, test: &str) {
     let mut rng = rng();
-    let mut actor = gaussian_actor(D, A, &ARCH, &mut rng).unwrap();
+    let actor = gaussian_actor(D, A, arch, &mut rng).unwrap();
     let mut critics = [
-        q_network(D, A, &ARCH, &mut rng).unwrap(),
-        q_network(D, A, &ARCH, &mut rng).unwrap(),
+        q_network(D, A, arch, &mut rng).unwrap(),
+        q_network(D, A, arch, &mut rng).unwrap(),
     ];
     let obs = uniform(&mut rng, B * D, 1.0);
     // Shift critic 1's output so that each critic is the minimum on about half the rows, and the
@@ -108,11 +190,21 @@ fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
         let n = critics[0].num_params();
         critics[0].params_mut()[n - 1] += gap[B / 2];
     }
+    let critics_f32 = critics.clone();
+    let [c0, c1] = critics;
+    let (Some(mut actor), Some(c0), Some(c1)) = (
+        in_precision(actor, precision, test),
+        in_precision(c0, precision, test),
+        in_precision(c1, precision, test),
+    ) else {
+        return;
+    };
+    let critics = [c0, c1];
     let mut noise = SquashedSample::new(B, A);
     noise.fill_noise(&mut rng, B * A);
     let eps = noise.eps.clone();
     let alpha = 0.3;
-    let run = |actor: &mut Mlp| {
+    let run = |actor: &mut Mlp, critics: &[Mlp; 2]| {
         let mut ac = MlpCache::new(actor, B);
         let mut cc = [MlpCache::new(&critics[0], B), MlpCache::new(&critics[1], B)];
         let mut pi = SquashedSample::new(B, A);
@@ -143,7 +235,7 @@ fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
         let loss = sac_actor_backward(
             false,
             actor,
-            &critics,
+            critics,
             &mut ac,
             &mut cc,
             &pi,
@@ -154,15 +246,40 @@ fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
         );
         (loss, argmin)
     };
-    let (_, argmin) = run(&mut actor);
+    let (_, argmin) = run(&mut actor, &critics);
     assert!(
         argmin.contains(&0) && argmin.contains(&1),
         "both critics should be the minimum somewhere: {argmin:?}"
     );
     let analytic = actor.grads().to_vec();
-    let numeric = numeric_grad(&actor, |net| run(&mut net.clone()).0);
-    let err = rel_error("SAC policy", &analytic, &numeric);
-    assert!(err < 1e-2, "SAC policy gradient off by {err:.2e}");
+    let numeric = numeric_grad(&actor.f32_copy(), |net| {
+        run(&mut net.clone(), &critics_f32).0
+    });
+    let err = rel_error(&format!("SAC policy ({precision})"), &analytic, &numeric);
+    assert!(
+        err < tolerance,
+        "SAC policy gradient off by {err:.2e} > {tolerance:.2e} ({precision})"
+    );
+}
+
+#[test]
+fn sac_policy_gradient_through_squashed_gaussian_and_twin_critics() {
+    let test = "sac_policy_gradient_through_squashed_gaussian_and_twin_critics";
+    check_sac_policy(Precision::F32, &ARCH, 1e-2, test);
+}
+
+/// bf16 products on the gradient's path: each critic's two bf16 layers forward and input
+/// gradients (each row goes back through one critic: 4), the actor's forward and weight and
+/// input gradients (6), P = 10.
+#[test]
+fn sac_policy_gradient_in_bf16() {
+    let tolerance = 1e-2 + 10.0 * BF16_PRODUCT;
+    check_sac_policy(
+        Precision::Bf16,
+        &BF16_ARCH,
+        tolerance,
+        "sac_policy_gradient_in_bf16",
+    );
 }
 
 #[test]

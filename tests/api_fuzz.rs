@@ -676,6 +676,9 @@ fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
         ("gamma", _) => full(Number(0.0, 1.0)),
         ("net_arch", _) => full(Widths),
         ("threads", _) => cheap(Whole(1.0, 64.0), 1.0, 2.0),
+        // "bf16" is refused (INVALID_ARGUMENT, naming what the CPU lacks) without AMX-BF16.
+        ("precision", _) if dojo::nn::detect_amx().is_ok() => full(OneOf(&["f32", "bf16", "auto"])),
+        ("precision", _) => full(OneOf(&["f32", "auto"])),
         ("buffer_size", true) => cheap(Whole(1.0, 1e8), 1.0, 5000.0),
         ("learning_starts", true) => cheap(Whole(0.0, u64::MAX as f64), 0.0, 1e6),
         ("tau", true) => full(Number(1e-6, 1.0)),

@@ -43,6 +43,10 @@ impl Config for DdpgConfig {
     fn visit(&self, v: &mut Validator<'_>) {
         visit_td3(&self.0, v);
     }
+
+    fn precision_mut(&mut self) -> &mut crate::nn::Precision {
+        &mut self.0.precision
+    }
 }
 
 /// A DDPG learner: TD3's learner with DDPG's configuration.

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::LearnError;
+use crate::nn::{AmxUnavailable, Precision};
 
 /// Hyperparameter values by SB3 name, as JSON values (numbers, strings, lists, booleans).
 pub type HyperParams = BTreeMap<String, Value>;
@@ -63,6 +64,9 @@ pub trait Config: Serialize + DeserializeOwned + Default + Clone {
     /// ([`Config::validate`]) and the message of a type error ([`Config::allowed`]) both read
     /// it. Every field is declared unconditionally, so a question about it always has an answer.
     fn visit(&self, v: &mut Validator<'_>);
+
+    /// The `precision` field, which [`resolve`] decides for this machine.
+    fn precision_mut(&mut self) -> &mut Precision;
 
     /// Checks value ranges and combinations; the error names the first field that fails.
     fn validate(&self) -> Result<(), LearnError> {
@@ -300,10 +304,40 @@ pub fn resolve<C: Config>(env_id: &str, overrides: &HyperParams) -> Result<C, Le
         }
         fields.insert(name, value);
     }
-    let config: C = serde_json::from_value(Value::Object(fields))
+    let mut config: C = serde_json::from_value(Value::Object(fields))
         .map_err(|e| LearnError::bad_checkpoint(format!("config does not deserialise: {e}")))?;
     config.validate()?;
+    let precision = config.precision_mut();
+    *precision = resolve_precision(C::ALGO, *precision)?;
     Ok(config)
+}
+
+/// `precision` as this machine runs it ([`Precision::resolve`]); bf16 without AMX-BF16 is
+/// refused with what the CPU or OS lacks.
+pub fn resolve_precision(
+    algo: &'static str,
+    precision: Precision,
+) -> Result<Precision, LearnError> {
+    precision
+        .resolve()
+        .map_err(|reason| precision_unavailable(algo, precision, &reason))
+}
+
+/// The refusal of a `precision` this machine cannot run (bf16 without AMX-BF16): from a spec,
+/// or from a checkpoint written in bf16 elsewhere.
+pub fn precision_unavailable(
+    algo: &'static str,
+    precision: Precision,
+    reason: &AmxUnavailable,
+) -> LearnError {
+    invalid(
+        algo,
+        "precision",
+        format!("{:?}", precision.as_str()),
+        &format!(
+            "\"f32\" or \"auto\" on this machine: bf16 products run on AMX-BF16, and {reason}"
+        ),
+    )
 }
 
 /// One setting's change, as UpdateJob records it: name, value before, value after (as JSON,

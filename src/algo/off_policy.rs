@@ -219,7 +219,7 @@ impl Collector {
             algo: spec.algo,
             env_id: spec.env_id.clone(),
             head,
-            net: actor.clone(),
+            net: actor.f32_copy(),
             obs_dim: self.obs_dim(),
             action_space: self.spec.action_space.clone(),
             normalizer: self.normalizer.clone(),

@@ -3,7 +3,7 @@
 
 use dojo_envs::BoxSpace;
 
-use crate::nn::{Activation, Adam, Init, Mlp, NnError};
+use crate::nn::{Activation, Adam, Init, Mlp, NnError, Precision};
 
 use super::noise::{LearnRng, standard_normal};
 
@@ -42,8 +42,8 @@ pub fn forward_flops(sizes: &[usize], rows: usize) -> f64 {
 
 /// Bytes a network of layer sizes `sizes` takes with its Adam state, for sizing a learner
 /// before building it.
-pub fn trained_bytes(sizes: &[usize]) -> u64 {
-    Mlp::bytes_for(sizes, false) + Adam::bytes_for(Mlp::num_params_for(sizes))
+pub fn trained_bytes(sizes: &[usize], precision: Precision) -> u64 {
+    Mlp::bytes_for(sizes, false, precision) + Adam::bytes_for(Mlp::num_params_for(sizes))
 }
 
 /// A Q network on `[obs, action]` -> 1, ReLU hidden layers, as SB3's ContinuousCritic.

@@ -36,7 +36,9 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::{RolloutBatch, RolloutBuffer, RolloutStep};
-use crate::nn::{Activation, Adam, AdamConfig, Init, Mlp, MlpCache, NnError, clip_grad_norm_many};
+use crate::nn::{
+    Activation, Adam, AdamConfig, Init, Mlp, MlpCache, NnError, Precision, clip_grad_norm_many,
+};
 
 use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
@@ -132,6 +134,12 @@ pub struct PpoConfig {
     pub ortho_init: bool,
     /// Threads for each matrix product, in [1, 64]; 1 keeps a job on one core. Default 1.
     pub threads: usize,
+    /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
+    /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
+    /// CPU has AMX-BF16). Resolved when the run starts; the checkpoint keeps the resolved
+    /// value. Default "f32".
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for PpoConfig {
@@ -158,6 +166,7 @@ impl Default for PpoConfig {
             log_std_init: 0.0,
             ortho_init: true,
             threads: 1,
+            precision: Precision::default(),
         }
     }
 }
@@ -242,6 +251,7 @@ impl Config for PpoConfig {
         v.number("log_std_init", self.log_std_init, -20.0, 5.0);
         v.flag("ortho_init");
         v.whole("threads", self.threads, 1, 64);
+        v.one_of("precision", &["f32", "bf16", "auto"]);
         // Rules over several fields, after each field's own range (which may have failed, so
         // the product must not overflow).
         let rollout = self.n_steps.saturating_mul(self.n_envs);
@@ -254,6 +264,10 @@ impl Config for PpoConfig {
             "at least 2, with n_steps * n_envs at least 2, when normalize_advantage is true"
                 .to_owned()
         });
+    }
+
+    fn precision_mut(&mut self) -> &mut Precision {
+        &mut self.precision
     }
 }
 
@@ -420,13 +434,13 @@ impl Ppo {
             config.n_envs,
             config.batch_size.min(config.n_steps * config.n_envs),
         );
-        let (policy, value) = (sizes(d, arch, a), sizes(d, arch, 1));
-        trained_bytes(&policy)
-            + trained_bytes(&value)
-            + MlpCache::bytes_for(&policy, n)
-            + MlpCache::bytes_for(&value, n)
-            + MlpCache::bytes_for(&policy, b)
-            + MlpCache::bytes_for(&value, b)
+        let (policy, value, p) = (sizes(d, arch, a), sizes(d, arch, 1), config.precision);
+        trained_bytes(&policy, p)
+            + trained_bytes(&value, p)
+            + MlpCache::bytes_for(&policy, n, p)
+            + MlpCache::bytes_for(&value, n, p)
+            + MlpCache::bytes_for(&policy, b, p)
+            + MlpCache::bytes_for(&value, b, p)
             + 4 * (b * (2 * d + 4 * a + 8) + n * (3 * a + 3)) as u64
     }
 
@@ -451,8 +465,11 @@ impl Ppo {
         );
         let mut policy = policy_network(d, a, &config, &mut rng)?;
         let mut value = value_network(d, &config, &mut rng)?;
-        policy.set_threads(config.threads);
-        value.set_threads(config.threads);
+        for net in [&mut policy, &mut value] {
+            net.set_threads(config.threads);
+            net.set_precision(config.precision)
+                .map_err(|reason| hyper::precision_unavailable("ppo", config.precision, &reason))?;
+        }
         // Copy i is seeded with seed + i, as SB3's VecEnv.seed does.
         let obs = env.reset(Some(spec.seed))?.to_vec();
         let adam = |params: usize| {
@@ -1100,7 +1117,9 @@ impl Learner for Ppo {
         seed: u64,
         interrupt: &Interrupt,
     ) -> Result<EvalMetrics, LearnError> {
-        let mut cache = MlpCache::new(&self.policy, 1);
+        // The policy that leaves training computes in f32 (see `Mlp::f32_copy`).
+        let policy = self.policy.f32_copy();
+        let mut cache = MlpCache::new(&policy, 1);
         off_policy::evaluate(
             &self.spec,
             self.total_steps(),
@@ -1109,7 +1128,7 @@ impl Learner for Ppo {
             None,
             interrupt,
             |obs, out| {
-                let mean = self.policy.forward(&mut cache, obs, 1);
+                let mean = policy.forward(&mut cache, obs, 1);
                 for (o, m) in out.iter_mut().zip(mean) {
                     *o = m.clamp(-1.0, 1.0);
                 }

@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::GoalStrategy;
-use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
+use crate::nn::{Adam, AdamConfig, Mlp, MlpCache, Precision};
 
 use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator, number_or_word};
 use super::metrics::{EvalMetrics, MetricsSink};
@@ -100,6 +100,12 @@ pub struct SacConfig {
     pub goal_selection_strategy: GoalStrategy,
     /// Normalise observations with running statistics (the zoo's `normalize`). Default false.
     pub normalize: bool,
+    /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
+    /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
+    /// CPU has AMX-BF16). Resolved when the run starts; the checkpoint keeps the resolved
+    /// value. Default "f32".
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for SacConfig {
@@ -122,6 +128,7 @@ impl Default for SacConfig {
             n_sampled_goal: 4,
             goal_selection_strategy: GoalStrategy::Future,
             normalize: false,
+            precision: Precision::default(),
         }
     }
 }
@@ -222,6 +229,11 @@ impl Config for SacConfig {
         v.whole("n_sampled_goal", self.n_sampled_goal, 0, 64);
         v.one_of("goal_selection_strategy", &["future", "final", "episode"]);
         v.flag("normalize");
+        v.one_of("precision", &["f32", "bf16", "auto"]);
+    }
+
+    fn precision_mut(&mut self) -> &mut Precision {
+        &mut self.precision
     }
 }
 
@@ -288,18 +300,18 @@ impl Sac {
     /// Bytes the networks, optimisers and work buffers of a learner with `config` take, for
     /// `d`-dimensional observations and `a`-dimensional actions (the replay buffer aside).
     pub fn model_bytes(config: &SacConfig, d: usize, a: usize) -> u64 {
-        let (arch, b) = (&config.net_arch, config.batch_size);
+        let (arch, b, p) = (&config.net_arch, config.batch_size, config.precision);
         let (actor, critic) = (sizes(d, arch, 2 * a), sizes(d + a, arch, 1));
-        let mut bytes = trained_bytes(&actor)
-            + 2 * trained_bytes(&critic)
-            + 2 * Mlp::bytes_for(&critic, true)
-            + 2 * MlpCache::bytes_for(&actor, b)
-            + 4 * MlpCache::bytes_for(&critic, b);
+        let mut bytes = trained_bytes(&actor, p)
+            + 2 * trained_bytes(&critic, p)
+            + 2 * Mlp::bytes_for(&critic, true, p)
+            + 2 * MlpCache::bytes_for(&actor, b, p)
+            + 4 * MlpCache::bytes_for(&critic, b, p);
         if config.use_value_network {
             let value = sizes(d, arch, 1);
-            bytes += trained_bytes(&value)
-                + Mlp::bytes_for(&value, true)
-                + 2 * MlpCache::bytes_for(&value, b);
+            bytes += trained_bytes(&value, p)
+                + Mlp::bytes_for(&value, true, p)
+                + 2 * MlpCache::bytes_for(&value, b, p);
         }
         // Samples, critic inputs and per-row gradients: a few dozen floats per row.
         bytes + 4 * (b * (8 * (d + a) + 32)) as u64
@@ -350,6 +362,8 @@ impl Sac {
             .chain(value.iter_mut().flat_map(|v| v.iter_mut()))
         {
             net.set_threads(config.threads);
+            net.set_precision(config.precision)
+                .map_err(|reason| hyper::precision_unavailable("sac", config.precision, &reason))?;
         }
         let lr = config.learning_rate.initial() as f32;
         let adam = |n: usize| {
@@ -925,7 +939,9 @@ impl Learner for Sac {
         seed: u64,
         interrupt: &Interrupt,
     ) -> Result<EvalMetrics, LearnError> {
-        let mut cache = MlpCache::new(&self.actor, 1);
+        // The policy that leaves training computes in f32 (see `Mlp::f32_copy`).
+        let actor = self.actor.f32_copy();
+        let mut cache = MlpCache::new(&actor, 1);
         let a = self.collector.act_dim();
         off_policy::evaluate(
             &self.spec,
@@ -935,7 +951,7 @@ impl Learner for Sac {
             self.collector.normalizer(),
             interrupt,
             |obs, out| {
-                let head = self.actor.forward(&mut cache, obs, 1);
+                let head = actor.forward(&mut cache, obs, 1);
                 for j in 0..a {
                     out[j] = head[j].tanh();
                 }

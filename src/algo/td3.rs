@@ -13,7 +13,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::GoalStrategy;
-use crate::nn::{Adam, AdamConfig, Mlp, MlpCache};
+use crate::nn::{Adam, AdamConfig, Mlp, MlpCache, Precision};
 
 use super::ddpg::DdpgConfig;
 use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
@@ -74,6 +74,12 @@ pub struct Td3Config {
     pub goal_selection_strategy: GoalStrategy,
     /// Normalise observations with running statistics (the zoo's `normalize`). Default false.
     pub normalize: bool,
+    /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
+    /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
+    /// CPU has AMX-BF16). Resolved when the run starts; the checkpoint keeps the resolved
+    /// value. Default "f32".
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for Td3Config {
@@ -100,6 +106,7 @@ impl Default for Td3Config {
             n_sampled_goal: 4,
             goal_selection_strategy: GoalStrategy::Future,
             normalize: false,
+            precision: Precision::default(),
         }
     }
 }
@@ -153,6 +160,7 @@ pub fn visit_td3(c: &Td3Config, v: &mut Validator<'_>) {
     v.whole("n_sampled_goal", c.n_sampled_goal, 0, 64);
     v.one_of("goal_selection_strategy", &["future", "final", "episode"]);
     v.flag("normalize");
+    v.one_of("precision", &["f32", "bf16", "auto"]);
 }
 
 impl Config for Td3Config {
@@ -166,6 +174,10 @@ impl Config for Td3Config {
 
     fn visit(&self, v: &mut Validator<'_>) {
         visit_td3(self, v);
+    }
+
+    fn precision_mut(&mut self) -> &mut Precision {
+        &mut self.precision
     }
 }
 
@@ -218,12 +230,12 @@ impl Td3 {
     /// `d`-dimensional observations and `a`-dimensional actions (the replay buffer aside).
     pub fn model_bytes(config: &Td3Config, d: usize, a: usize) -> u64 {
         let (arch, b, n) = (&config.net_arch, config.batch_size, config.n_critics as u64);
-        let (actor, critic) = (sizes(d, arch, a), sizes(d + a, arch, 1));
-        trained_bytes(&actor)
-            + Mlp::bytes_for(&actor, true)
-            + n * (trained_bytes(&critic) + Mlp::bytes_for(&critic, true))
-            + 2 * MlpCache::bytes_for(&actor, b)
-            + 2 * n * MlpCache::bytes_for(&critic, b)
+        let (actor, critic, p) = (sizes(d, arch, a), sizes(d + a, arch, 1), config.precision);
+        trained_bytes(&actor, p)
+            + Mlp::bytes_for(&actor, true, p)
+            + n * (trained_bytes(&critic, p) + Mlp::bytes_for(&critic, true, p))
+            + 2 * MlpCache::bytes_for(&actor, b, p)
+            + 2 * n * MlpCache::bytes_for(&critic, b, p)
             + 4 * (b * (4 * (d + a) + 8)) as u64
     }
 
@@ -260,6 +272,9 @@ impl Td3 {
             .collect::<Result<Vec<_>, _>>()?;
         for net in std::iter::once(&mut actor).chain(critics.iter_mut()) {
             net.set_threads(config.threads);
+            net.set_precision(config.precision).map_err(|reason| {
+                hyper::precision_unavailable(spec.algo.name(), config.precision, &reason)
+            })?;
         }
         let adam = |n: usize| {
             Adam::new(
@@ -567,7 +582,9 @@ impl Learner for Td3 {
         seed: u64,
         interrupt: &Interrupt,
     ) -> Result<EvalMetrics, LearnError> {
-        let mut cache = MlpCache::new(&self.actor, 1);
+        // The policy that leaves training computes in f32 (see `Mlp::f32_copy`).
+        let actor = self.actor.f32_copy();
+        let mut cache = MlpCache::new(&actor, 1);
         off_policy::evaluate(
             &self.spec,
             self.total_steps(),
@@ -576,7 +593,7 @@ impl Learner for Td3 {
             self.collector.normalizer(),
             interrupt,
             |obs, out| {
-                out.copy_from_slice(self.actor.forward(&mut cache, obs, 1));
+                out.copy_from_slice(actor.forward(&mut cache, obs, 1));
             },
         )
     }

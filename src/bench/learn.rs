@@ -1,4 +1,5 @@
-//! Learner speed: one SAC update at two sizes against the GEMM rate measured in the same run.
+//! Learner speed: one SAC update at two sizes, and at 256x256 in each precision, against the
+//! product rates measured in the same run.
 
 use std::time::{Duration, Instant};
 
@@ -8,6 +9,7 @@ use serde_json::json;
 
 use crate::algo::sac::Sac;
 use crate::algo::{Algo, LearnerSpec, VecSink};
+use crate::nn::Precision;
 use crate::nn::bench::{AmxBench, GemmBench, amx_rates, gemm_rate, kernel_rate};
 
 /// Timing of one SAC update configuration.
@@ -19,6 +21,8 @@ pub struct SacUpdateBench {
     pub batch_size: usize,
     /// Threads per matrix product.
     pub threads: usize,
+    /// Arithmetic of the products ("f32" or "bf16").
+    pub precision: Precision,
     /// Median milliseconds per update (forward, backward and Adam of actor, twin critics and
     /// temperature, and the target update).
     pub ms: f64,
@@ -28,8 +32,9 @@ pub struct SacUpdateBench {
     pub flops: f64,
     /// GFLOP/s implied by the median time.
     pub gflops: f64,
-    /// That rate as a fraction of the best single-core GEMM rate measured in this run (the
-    /// `gemm` crate's or dojo's kernel's, whichever is higher).
+    /// That rate as a fraction of the best single-core product rate of its precision measured
+    /// in this run: for f32 the `gemm` crate's or dojo's kernel's, whichever is higher; for
+    /// bf16 the AMX rate from packed operands.
     pub fraction_of_gemm: f64,
 }
 
@@ -52,12 +57,13 @@ pub struct LearnBench {
     /// The same through dojo's AVX-512 kernel with the right operand packed, as the layers
     /// run it (absent without AVX-512).
     pub kernel: Option<GemmBench>,
-    /// The same product in bf16 on the AMX tiles, f32 accumulation (not yet used by the
-    /// learners); absent where AMX-BF16 is unavailable, with the reason below.
+    /// The same product in bf16 on the AMX tiles, f32 accumulation (what `precision = "bf16"`
+    /// runs); absent where AMX-BF16 is unavailable, with the reason below.
     pub amx: Option<AmxBench>,
     /// Why `amx` is absent.
     pub amx_unavailable: Option<String>,
-    /// SAC updates at 256x256 / batch 256 and 64x64 / batch 64 (and with threads where asked).
+    /// SAC updates at 256x256 / batch 256 and 64x64 / batch 64 in f32 (and with threads where
+    /// asked), and at 256x256 / batch 256 in bf16 where AMX-BF16 is available.
     pub sac_updates: Vec<SacUpdateBench>,
     /// PPO on Pendulum-v1 with the zoo settings, 100k steps.
     pub ppo_pendulum: PpoRunBench,
@@ -92,6 +98,7 @@ fn sac_update(
     net_arch: &[usize],
     batch_size: usize,
     threads: usize,
+    precision: Precision,
     measure: Duration,
     gemm_gflops: f64,
 ) -> anyhow::Result<SacUpdateBench> {
@@ -101,6 +108,7 @@ fn sac_update(
         ("learning_starts", json!(batch_size)),
         ("buffer_size", json!(10_000)),
         ("threads", json!(threads)),
+        ("precision", json!(precision)),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
@@ -136,6 +144,7 @@ fn sac_update(
         net_arch: net_arch.to_vec(),
         batch_size,
         threads,
+        precision,
         ms,
         ms_best: times[0],
         flops,
@@ -156,10 +165,16 @@ pub fn run(measure: Duration, threads: &[usize]) -> anyhow::Result<LearnBench> {
         .as_ref()
         .map_or(gemm.gflops, |k| k.gflops.max(gemm.gflops));
     let mut sac_updates = Vec::new();
+    let f32 = Precision::F32;
     for &t in threads {
-        sac_updates.push(sac_update(&[256, 256], 256, t, measure, best)?);
+        sac_updates.push(sac_update(&[256, 256], 256, t, f32, measure, best)?);
     }
-    sac_updates.push(sac_update(&[64, 64], 64, 1, measure, best)?);
+    if let Some(amx) = &amx {
+        let bf16 = Precision::Bf16;
+        let rate = amx.packed.gflops;
+        sac_updates.push(sac_update(&[256, 256], 256, 1, bf16, measure, rate)?);
+    }
+    sac_updates.push(sac_update(&[64, 64], 64, 1, f32, measure, best)?);
     Ok(LearnBench {
         gemm,
         kernel,

@@ -185,12 +185,21 @@ pub fn run(what: Bench) -> anyhow::Result<()> {
                     kernel.gflops
                 );
             }
+            match (&figures.amx, &figures.amx_unavailable) {
+                (Some(amx), _) => println!(
+                    "GEMM 256^3, one core, bf16 on AMX: {:.1} GFLOP/s packed, {:.1} converting A",
+                    amx.packed.gflops, amx.converting.gflops
+                ),
+                (None, Some(reason)) => println!("no bf16 products: {reason}"),
+                (None, None) => {}
+            }
             for u in &figures.sac_updates {
                 println!(
-                    "SAC update {:?} batch {} threads {}: {:.3} ms, {:.1} GFLOP/s ({:.0}% of the best GEMM)",
+                    "SAC update {:?} batch {} threads {} {}: {:.3} ms, {:.1} GFLOP/s ({:.0}% of the best product rate)",
                     u.net_arch,
                     u.batch_size,
                     u.threads,
+                    u.precision,
                     u.ms,
                     u.gflops,
                     100.0 * u.fraction_of_gemm

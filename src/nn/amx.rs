@@ -1,7 +1,5 @@
-//! bf16 matrix products on the CPU's AMX tiles, with f32 accumulation (issue 14, kernel layer).
-//!
-//! Nothing in the learners calls this yet: `Dense`/`Mlp` still multiply in f32 through
-//! `kernel.rs`. What is here is what a `precision = "bf16"` option will run on.
+//! bf16 matrix products on the CPU's AMX tiles, with f32 accumulation: what a layer's products
+//! run on with `precision = "bf16"` (see `dense.rs` for which layers and products).
 //!
 //! Why bf16 only for the products: AMX multiplies bf16 pairs at about six times the f32
 //! AVX-512 rate, and a product's error is bounded relative to `sum |a| |b|` (see the tests),
@@ -44,16 +42,12 @@
 //! GFLOP/s for the f32 AVX-512 kernel in the same run. Packing a 256 x 256 operand takes 5-7 us
 //! from rows or panels and about 9 us from a transpose (`X^T`, `W^T`).
 
-// The learners do not call these products yet (the `precision` option is the next phase of
-// issue 14); until then only the tests and the bench do.
-#![cfg_attr(not(test), allow(dead_code))]
-
 use std::sync::OnceLock;
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::kernel::{Epilogue, NR, panel_index, panel_width};
+use super::kernel::{Epilogue, Layout, NR, panel_index, panel_width};
 
 /// Rows of a tile (`A`, `C`) and `k` pairs of a `B` tile.
 const TILE_ROWS: usize = 16;
@@ -66,7 +60,7 @@ const BLOCK: usize = 32;
 
 /// Proof that this process may run AMX-BF16 tile and AVX512-BF16 instructions; only
 /// [`detect`] makes one.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct AmxToken {
     _private: (),
 }
@@ -106,17 +100,28 @@ pub enum AmxUnavailable {
     /// An OS where dojo does not know how to request the tile state.
     #[error("dojo requests the AMX tile state only on Linux; this is {0}")]
     UnsupportedOs(&'static str),
+    /// Turned off by the environment variable, as if the CPU had none.
+    #[error("AMX is turned off for this process ({DISABLE_VAR}=off)")]
+    Disabled,
 }
+
+/// Setting this environment variable to `off` makes [`detect`] find no AMX: `"auto"` then
+/// means f32, and the behaviour of a machine without AMX can be tried on one with it.
+pub const DISABLE_VAR: &str = "DOJO_AMX";
 
 /// Checks once per process that AMX-BF16 is usable and returns the token for its kernels.
 ///
 /// # Errors
 ///
-/// [`AmxUnavailable`] naming the first missing CPU feature, OS state or permission.
+/// [`AmxUnavailable`] naming the first missing CPU feature, OS state or permission, or that
+/// [`DISABLE_VAR`] turned it off.
 pub fn detect() -> Result<AmxToken, AmxUnavailable> {
     static DETECTED: OnceLock<Result<(), AmxUnavailable>> = OnceLock::new();
     DETECTED
-        .get_or_init(check)
+        .get_or_init(|| match std::env::var_os(DISABLE_VAR) {
+            Some(v) if v == "off" => Err(AmxUnavailable::Disabled),
+            _ => check(),
+        })
         .clone()
         .map(|()| AmxToken { _private: () })
 }
@@ -226,6 +231,7 @@ pub fn to_bf16(x: f32) -> u16 {
 }
 
 /// bf16 bits to f32 (exact).
+#[cfg(test)]
 pub fn from_bf16(h: u16) -> f32 {
     f32::from_bits(u32::from(h) << 16)
 }
@@ -323,7 +329,7 @@ impl Bf16Buf {
 
 /// The left operand `A` (`m x k`) in bf16: row-major, `m` padded to 16 and `k` to 32 with
 /// zeros (see the module doc). A scratch buffer: allocate once, [`fill`](Self::fill) per call.
-#[derive(Clone)]
+#[derive(Clone, PartialEq)]
 pub struct PackedA {
     buf: Bf16Buf,
     m: usize,
@@ -338,6 +344,11 @@ impl PackedA {
             m: 0,
             k: 0,
         }
+    }
+
+    /// Bytes [`PackedA::new`] allocates for `max_m x max_k`.
+    pub fn bytes_for(max_m: usize, max_k: usize) -> u64 {
+        2 * (padded(max_m, TILE_ROWS) * padded(max_k, TILE_K)).next_multiple_of(32) as u64
     }
 
     /// Rows of the matrix held.
@@ -361,6 +372,7 @@ impl PackedA {
     }
 
     /// Element `(i, p)` of the padded matrix.
+    #[cfg(test)]
     fn at(&self, i: usize, p: usize) -> u16 {
         self.buf.as_slice()[i * self.kp() + p]
     }
@@ -435,7 +447,7 @@ impl std::fmt::Debug for PackedA {
 
 /// The right operand `B` (`k x n`) in bf16, pair-interleaved in blocks of 16 columns (see the
 /// module doc), `k` padded to 32 and `n` to 16 with zeros.
-#[derive(Clone)]
+#[derive(Clone, PartialEq)]
 pub struct PackedB {
     buf: Bf16Buf,
     k: usize,
@@ -450,6 +462,11 @@ impl PackedB {
             k: 0,
             n: 0,
         }
+    }
+
+    /// Bytes [`PackedB::new`] allocates for `max_k x max_n`.
+    pub fn bytes_for(max_k: usize, max_n: usize) -> u64 {
+        2 * (padded(max_k, TILE_K) * padded(max_n, TILE_N)).next_multiple_of(32) as u64
     }
 
     /// Rows (`k`) of the matrix held.
@@ -483,6 +500,7 @@ impl PackedB {
     }
 
     /// Element `(p, c)` of the padded matrix.
+    #[cfg(test)]
     fn at(&self, p: usize, c: usize) -> u16 {
         self.buf.as_slice()[self.index(p, c)]
     }
@@ -868,6 +886,7 @@ fn epilogue_fits(epilogue: &Epilogue<'_>, m: usize, n: usize) -> bool {
 /// The epilogue on one element: the same arithmetic as the vector store in [`store_block`]
 /// (ReLU as `x > 0 ? x : 0`, which is what `vmaxps x, 0` gives for NaN and -0 too).
 #[inline(always)]
+#[cfg(test)]
 fn epilogue_scalar(epilogue: &Epilogue<'_>, x: f32, dst: &mut f32, row: usize, col: usize) {
     *dst = match *epilogue {
         Epilogue::Store => x,
@@ -891,9 +910,11 @@ fn epilogue_scalar(epilogue: &Epilogue<'_>, x: f32, dst: &mut f32, row: usize, c
     };
 }
 
-/// `C = epilogue(A B)` (`m x n`, row stride `ldc`) in plain Rust on the same packed operands,
+/// `C = epilogue(A B)` (`m x n`, laid out as `layout` says) in plain Rust on the same packed
+/// operands,
 /// summing in `tdpbf16ps`'s order, so bit-identical to [`gemm_bf16`]: the reference for the
-/// tile kernel, and the path for CPUs without AMX.
+/// tile kernel in the tests (a run in bf16 on a CPU without AMX is refused, not emulated: this
+/// is far too slow to train with).
 ///
 /// That order (Intel SDM, and measured here: a plain sequential sum differs in about half the
 /// elements of a 16 x 16 x 256 product): each instruction covers 32 `k`, i.e. 16 bf16 pairs,
@@ -906,14 +927,15 @@ fn epilogue_scalar(epilogue: &Epilogue<'_>, x: f32, dst: &mut f32, row: usize, c
 ///
 /// If `A`'s columns differ from `B`'s rows, or `C` or the epilogue's operands are shorter than
 /// the shapes say.
-pub fn gemm_bf16_reference(
+#[cfg(test)]
+pub(crate) fn gemm_bf16_reference(
     c: &mut [f32],
-    ldc: usize,
+    layout: Layout,
     a: &PackedA,
     b: &PackedB,
     epilogue: Epilogue<'_>,
 ) {
-    let (m, n) = check_shapes(c, ldc, a, b, &epilogue);
+    let (m, n) = check_shapes(c, layout, a, b, &epilogue);
     let ftz = |x: f32| {
         if x.is_subnormal() {
             0.0f32.copysign(x)
@@ -932,7 +954,7 @@ pub fn gemm_bf16_reference(
                 }
                 acc = ftz(acc + ftz(even + odd));
             }
-            epilogue_scalar(&epilogue, acc, &mut c[i * ldc + j], i, j);
+            epilogue_scalar(&epilogue, acc, &mut c[layout.index(m, n, i, j)], i, j);
         }
     }
 }
@@ -940,7 +962,7 @@ pub fn gemm_bf16_reference(
 /// The assertions every product makes; returns `(m, n)`.
 fn check_shapes(
     c: &[f32],
-    ldc: usize,
+    layout: Layout,
     a: &PackedA,
     b: &PackedB,
     epilogue: &Epilogue<'_>,
@@ -951,7 +973,7 @@ fn check_shapes(
         b.rows(),
         "gemm_bf16: A's columns differ from B's rows"
     );
-    assert!(fits(c.len(), m, n, ldc), "gemm_bf16: C too short");
+    assert!(layout.fits(c.len(), m, n), "gemm_bf16: C too short");
     assert!(
         epilogue_fits(epilogue, m, n),
         "gemm_bf16: epilogue operand too short"
@@ -992,21 +1014,22 @@ static CONFIG: TileConfig = {
 #[repr(C, align(64))]
 struct Stage([f32; BLOCK * BLOCK]);
 
-/// `C = epilogue(A B)` (`m x n` = `a.rows() x b.cols()`, row stride `ldc`) on the AMX tiles.
+/// `C = epilogue(A B)` (`m x n` = `a.rows() x b.cols()`, laid out as `layout` says: row-major,
+/// or the panel form a layer's weight gradient is stored in) on the AMX tiles.
 /// Bit-identical to [`gemm_bf16_reference`] on this machine (see the tests).
 ///
 /// # Panics
 ///
 /// As [`gemm_bf16_reference`].
-pub fn gemm_bf16(
+pub(crate) fn gemm_bf16(
     token: AmxToken,
     c: &mut [f32],
-    ldc: usize,
+    layout: Layout,
     a: &PackedA,
     b: &PackedB,
     epilogue: Epilogue<'_>,
 ) {
-    let (m, n) = check_shapes(c, ldc, a, b, &epilogue);
+    let (m, n) = check_shapes(c, layout, a, b, &epilogue);
     if m == 0 || n == 0 {
         return;
     }
@@ -1016,7 +1039,7 @@ pub fn gemm_bf16(
     // `fill` asserted the capacity), so every tile load of a 16-row or 16-column tile inside the
     // padded shapes is in bounds; stores into `C` are masked to `m x n`, checked above.
     unsafe {
-        gemm_bf16_amx(token, c, ldc, a, b, epilogue)
+        gemm_bf16_amx(token, c, layout, a, b, epilogue)
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -1030,7 +1053,7 @@ pub fn gemm_bf16(
 unsafe fn gemm_bf16_amx(
     _token: AmxToken,
     c: &mut [f32],
-    ldc: usize,
+    layout: Layout,
     a: &PackedA,
     b: &PackedB,
     epilogue: Epilogue<'_>,
@@ -1042,7 +1065,7 @@ unsafe fn gemm_bf16_amx(
     let mut stage = Stage([0.0; BLOCK * BLOCK]);
     let out = Out {
         c: c.as_mut_ptr(),
-        ldc,
+        layout,
         m,
         n,
         epilogue,
@@ -1166,7 +1189,7 @@ unsafe fn block_1x1(a: *const u16, lda: usize, b: *const u16, steps: usize, stag
 #[cfg(target_arch = "x86_64")]
 struct Out<'a> {
     c: *mut f32,
-    ldc: usize,
+    layout: Layout,
     m: usize,
     n: usize,
     epilogue: Epilogue<'a>,
@@ -1227,7 +1250,8 @@ impl Out<'_> {
                     let col = col0 + 16 * v;
                     let mask = lane_mask(self.n - col);
                     let x = _mm512_load_ps(stage.0.as_ptr().add(r * BLOCK + 16 * v));
-                    let dst = self.c.add(row * self.ldc + col);
+                    // A vector of 16 columns from a multiple of 16 lies in one panel.
+                    let dst = self.c.add(self.layout.index(self.m, self.n, row, col));
                     _mm512_mask_storeu_ps(dst, mask, f(x, dst, mask, row, col));
                 }
             }
@@ -1462,7 +1486,7 @@ mod tests {
     /// within [`bound`]; returns the largest `|error| / bound`.
     fn check_against_exact(
         name: &str,
-        product: impl Fn(&mut [f32], usize, &PackedA, &PackedB, Epilogue<'_>),
+        product: impl Fn(&mut [f32], Layout, &PackedA, &PackedB, Epilogue<'_>),
     ) -> f64 {
         let mut worst = 0.0f64;
         for (m, n, k) in shapes() {
@@ -1475,7 +1499,7 @@ mod tests {
             let (exact, sums) = exact(&a, &b, m, n, k);
             for epilogue in epilogues(&bias, &y, n) {
                 let mut c = old.clone();
-                product(&mut c, n, &pa, &pb, epilogue);
+                product(&mut c, Layout::Rows { ld: n }, &pa, &pb, epilogue);
                 for i in 0..m {
                     for j in 0..n {
                         let at = i * n + j;
@@ -1509,8 +1533,8 @@ mod tests {
         let Some(token) = amx_or_skip("amx_products_are_within_the_bf16_bound") else {
             return;
         };
-        check_against_exact("gemm_bf16", |c, ldc, a, b, e| {
-            gemm_bf16(token, c, ldc, a, b, e)
+        check_against_exact("gemm_bf16", |c, layout, a, b, e| {
+            gemm_bf16(token, c, layout, a, b, e)
         });
     }
 
@@ -1533,8 +1557,9 @@ mod tests {
             let mut mismatches = 0;
             for epilogue in epilogues(&bias, &y, ldc) {
                 let (mut tiles, mut reference) = (old.clone(), old.clone());
-                gemm_bf16(token, &mut tiles, ldc, &pa, &pb, epilogue);
-                gemm_bf16_reference(&mut reference, ldc, &pa, &pb, epilogue);
+                let layout = Layout::Rows { ld: ldc };
+                gemm_bf16(token, &mut tiles, layout, &pa, &pb, epilogue);
+                gemm_bf16_reference(&mut reference, layout, &pa, &pb, epilogue);
                 for (t, r) in tiles.iter().zip(&reference) {
                     mismatches += usize::from(t.to_bits() != r.to_bits());
                 }
@@ -1548,6 +1573,45 @@ mod tests {
                         tiles[i * ldc + n..(i + 1) * ldc],
                         old[i * ldc + n..(i + 1) * ldc]
                     );
+                }
+            }
+        }
+    }
+
+    /// A weight gradient is written in the panel form the layer stores `W` in: the same
+    /// values as the row-major product, each where `panel_index` says, with and without tiles.
+    #[test]
+    fn panel_outputs_hold_the_row_major_product() {
+        let token = amx_or_skip("panel_outputs_hold_the_row_major_product (tiles)");
+        for (m, n, k) in shapes() {
+            let (a, b) = (filled(m * k, 11), filled(k * n, 12));
+            let old = filled(m * n, 13);
+            let (mut pa, mut pb) = (PackedA::new(m, k), PackedB::new(k, n));
+            pa.fill(token, &a, Source::Rows { ld: k }, m, k);
+            pb.fill(token, &b, Source::Rows { ld: n }, k, n);
+            for epilogue in [Epilogue::Store, Epilogue::Accumulate] {
+                let mut rows = old.clone();
+                gemm_bf16_reference(&mut rows, Layout::Rows { ld: n }, &pa, &pb, epilogue);
+                let mut old_panels = vec![0.0; m * n];
+                for i in 0..m {
+                    for j in 0..n {
+                        old_panels[panel_index(m, n, i, j)] = old[i * n + j];
+                    }
+                }
+                let mut reference = old_panels.clone();
+                gemm_bf16_reference(&mut reference, Layout::Panels, &pa, &pb, epilogue);
+                let mut tiles = old_panels.clone();
+                if let Some(token) = token {
+                    gemm_bf16(token, &mut tiles, Layout::Panels, &pa, &pb, epilogue);
+                }
+                for i in 0..m {
+                    for j in 0..n {
+                        let at = panel_index(m, n, i, j);
+                        assert_eq!(reference[at].to_bits(), rows[i * n + j].to_bits());
+                        if token.is_some() {
+                            assert_eq!(tiles[at].to_bits(), rows[i * n + j].to_bits());
+                        }
+                    }
                 }
             }
         }
@@ -1574,9 +1638,12 @@ mod tests {
         let x_t: Vec<f32> = (0..fan_in * batch)
             .map(|i| x[(i % batch) * fan_in + i / batch])
             .collect();
-        let run = |c: &mut [f32], ldc, a: &PackedA, b: &PackedB, e| match token {
-            Some(t) => gemm_bf16(t, c, ldc, a, b, e),
-            None => gemm_bf16_reference(c, ldc, a, b, e),
+        let run = |c: &mut [f32], ldc, a: &PackedA, b: &PackedB, e| {
+            let layout = Layout::Rows { ld: ldc };
+            match token {
+                Some(t) => gemm_bf16(t, c, layout, a, b, e),
+                None => gemm_bf16_reference(c, layout, a, b, e),
+            }
         };
         // dX = dY W^T.
         let (mut a, mut b) = (PackedA::new(batch, fan_out), PackedB::new(fan_out, fan_in));
@@ -1613,11 +1680,18 @@ mod tests {
         a.fill(token, &filled(m * k, 1), Source::Rows { ld: k }, m, k);
         b.fill(token, &filled(k * n, 2), Source::Rows { ld: n }, k, n);
         let mut c = vec![0.0; m * n];
-        gemm_bf16_reference(&mut c, n, &a, &b, Epilogue::Store);
+        gemm_bf16_reference(&mut c, Layout::Rows { ld: n }, &a, &b, Epilogue::Store);
         assert!(c.iter().all(|x| x.is_finite()));
         if let Some(token) = token {
             let mut tiles = vec![0.0; m * n];
-            gemm_bf16(token, &mut tiles, n, &a, &b, Epilogue::Store);
+            gemm_bf16(
+                token,
+                &mut tiles,
+                Layout::Rows { ld: n },
+                &a,
+                &b,
+                Epilogue::Store,
+            );
             assert_eq!(tiles, c);
         }
     }

@@ -167,13 +167,14 @@ pub fn amx_rates(size: usize, measure: Duration) -> Result<AmxBench, super::AmxU
     pa.fill(Some(token), &a, rows, size, size);
     pb.fill(Some(token), &b, rows, size, size);
     let store = super::kernel::Epilogue::Store;
+    let layout = super::kernel::Layout::Rows { ld: size };
     let packed = time_per_call(measure, || {
-        gemm_bf16(token, &mut c, size, black_box(&pa), black_box(&pb), store);
+        gemm_bf16(token, &mut c, layout, black_box(&pa), black_box(&pb), store);
         black_box(&mut c);
     });
     let converting = time_per_call(measure, || {
         pa.fill(Some(token), black_box(&a), rows, size, size);
-        gemm_bf16(token, &mut c, size, &pa, black_box(&pb), store);
+        gemm_bf16(token, &mut c, layout, &pa, black_box(&pb), store);
         black_box(&mut c);
     });
     Ok(AmxBench {

@@ -25,6 +25,12 @@
 //!   products. They take a [`DensePack`]: the few rearrangements of the weights that the
 //!   stored form does not serve (`W^T` for input gradients, rebuilt after each change of the
 //!   weights). Without AVX-512 the pack is empty and they fall back to the first path.
+//! - in bf16 precision (`Mlp::set_precision`), a layer at least 16 wide on both sides runs
+//!   its three products on the AMX tiles (`amx.rs`): its pack then holds `W` and `W^T` in
+//!   bf16, repacked from the f32 master weights after each change, and the products convert
+//!   their other operand (`x`, `dz`) into the cache's bf16 scratch. Narrower layers (a
+//!   critic's single output, a 3-wide observation) stay f32: their products are cheap, and
+//!   padding them to tiles would cost more than it saves.
 //!
 //! The layer holds only its shape; parameters, gradients and activations live in caller
 //! slices, so an [`crate::nn::Mlp`] can keep all of them in flat vectors.
@@ -32,6 +38,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::activation::Activation;
+use super::amx::{self, AmxToken, PackedA, PackedB, Source};
 use super::gemm::{Mat, matmul, parallelism};
 use super::kernel::{self, Aligned, Epilogue, Layout, NR, Strided};
 
@@ -53,6 +60,48 @@ pub(crate) struct DensePack {
     input_grad: Aligned,
     /// Whether the kernels run on this CPU.
     ready: bool,
+    /// The weights in bf16 when the layer's products run on the AMX tiles.
+    bf16: Option<Bf16Weights>,
+}
+
+/// A layer's weights in bf16 for the AMX products, packed from the f32 master weights.
+#[derive(Clone, Debug, PartialEq)]
+struct Bf16Weights {
+    token: AmxToken,
+    /// `W` (`in x out`): the forward product's right operand.
+    w: PackedB,
+    /// `W^T` (`out x in`) for input gradients; `None` for a network without backward passes.
+    w_t: Option<PackedB>,
+}
+
+/// The bf16 operands a cache converts activations and gradients into for a network's AMX
+/// products: allocated once with the cache, refilled by every product.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Bf16Scratch {
+    /// `x` of a forward product, `dz` of an input gradient (`[batch, width]`).
+    pub rows: PackedA,
+    /// `x^T` of a weight gradient (`[width, batch]`).
+    pub x_t: PackedA,
+    /// `dz` of a weight gradient, as the right operand (`[batch, width]`).
+    pub dz: PackedB,
+}
+
+impl Bf16Scratch {
+    /// Room for `max_batch` rows of layers up to `widest` wide.
+    pub fn new(max_batch: usize, widest: usize) -> Self {
+        Self {
+            rows: PackedA::new(max_batch, widest),
+            x_t: PackedA::new(widest, max_batch),
+            dz: PackedB::new(max_batch, widest),
+        }
+    }
+
+    /// Bytes [`Bf16Scratch::new`] allocates.
+    pub fn bytes_for(max_batch: usize, widest: usize) -> u64 {
+        PackedA::bytes_for(max_batch, widest)
+            + PackedA::bytes_for(widest, max_batch)
+            + PackedB::bytes_for(max_batch, widest)
+    }
 }
 
 /// The activation derivative fused into an input gradient: that of the layer below, whose
@@ -138,9 +187,29 @@ impl Dense {
         (0..n.div_ceil(NR)).map(move |j| (j * NR, kernel::panel_width(n, j)))
     }
 
+    /// Whether this layer's products run in bf16 when its network's precision is bf16: both
+    /// sides at least 16 wide.
+    pub(crate) fn runs_bf16(&self) -> bool {
+        !narrow(self.in_features) && !narrow(self.out_features)
+    }
+
     /// An empty-or-sized pack for this layer: sized when the AVX-512 kernels are available,
-    /// with what input gradients need if `backward`.
-    pub(crate) fn new_pack(&self, backward: bool) -> DensePack {
+    /// with what input gradients need if `backward`; with `bf16` (and [`Dense::runs_bf16`])
+    /// the bf16 weights instead of the f32 rearrangements.
+    pub(crate) fn new_pack(&self, backward: bool, bf16: Option<AmxToken>) -> DensePack {
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        if let Some(token) = bf16.filter(|_| self.runs_bf16()) {
+            // AMX-BF16 implies AVX-512 (`amx::detect` checks both), so `ready` holds too.
+            return DensePack {
+                ready: kernel::available(),
+                bf16: Some(Bf16Weights {
+                    token,
+                    w: PackedB::new(n_in, n_out),
+                    w_t: backward.then(|| PackedB::new(n_out, n_in)),
+                }),
+                ..DensePack::default()
+            };
+        }
         if !kernel::available() {
             return DensePack::default();
         }
@@ -149,7 +218,23 @@ impl Dense {
             forward: Aligned::zeros(forward),
             input_grad: Aligned::zeros(input_grad),
             ready: true,
+            bf16: None,
         }
+    }
+
+    /// Bytes of this layer's pack: [`Dense::pack_lens`] in f32, or the bf16 weights.
+    pub(crate) fn pack_bytes(&self, backward: bool, bf16: bool) -> u64 {
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        if bf16 && self.runs_bf16() {
+            let w_t = if backward {
+                PackedB::bytes_for(n_out, n_in)
+            } else {
+                0
+            };
+            return PackedB::bytes_for(n_in, n_out) + w_t;
+        }
+        let (forward, input_grad) = self.pack_lens(backward);
+        4 * (forward + input_grad) as u64
     }
 
     /// Floats in this layer's pack where the kernels run: `W^T` for a narrow output, and the
@@ -166,11 +251,19 @@ impl Dense {
 
     /// Rewrites `pack` from `params` (this layer's `[W | b]`); does nothing to an empty pack.
     pub(crate) fn repack(&self, params: &[f32], pack: &mut DensePack) {
+        let (n_in, n_out) = (self.in_features, self.out_features);
+        let w = &params[..self.weight_len()];
+        if let Some(bf16) = &mut pack.bf16 {
+            let token = Some(bf16.token);
+            bf16.w.fill(token, w, Source::Panels, n_in, n_out);
+            if let Some(w_t) = &mut bf16.w_t {
+                w_t.fill(token, w, Source::PanelsTransposed, n_out, n_in);
+            }
+            return;
+        }
         if !pack.ready {
             return;
         }
-        let (n_in, n_out) = (self.in_features, self.out_features);
-        let w = &params[..self.weight_len()];
         if !pack.forward.is_empty() {
             // A narrow output is a single panel: `w` is row-major.
             for (o, row) in pack.forward.chunks_exact_mut(n_in).enumerate() {
@@ -190,7 +283,8 @@ impl Dense {
         }
     }
 
-    /// [`Dense::forward`] through the pack, with the bias and ReLU fused into the product.
+    /// [`Dense::forward`] through the pack, with the bias and ReLU fused into the product;
+    /// `bf16` is the cache's scratch, needed when the pack holds bf16 weights.
     pub(crate) fn forward_packed(
         &self,
         params: &[f32],
@@ -198,6 +292,7 @@ impl Dense {
         input: &[f32],
         output: &mut [f32],
         batch: usize,
+        bf16: Option<&mut PackedA>,
     ) {
         if !pack.ready {
             return self.forward(params, input, output, batch, 1);
@@ -209,7 +304,19 @@ impl Dense {
             Activation::Relu => Epilogue::BiasRelu(b),
             Activation::Identity | Activation::Tanh => Epilogue::Bias(b),
         };
-        if narrow(n_out) {
+        if let Some(weights) = &pack.bf16 {
+            let x = bf16.expect("a bf16 network's cache has bf16 scratch (MlpCache::new)");
+            let token = weights.token;
+            x.fill(Some(token), input, Source::Rows { ld: n_in }, batch, n_in);
+            amx::gemm_bf16(
+                token,
+                y,
+                Layout::Rows { ld: n_out },
+                x,
+                &weights.w,
+                epilogue,
+            );
+        } else if narrow(n_out) {
             kernel::dot_rows(
                 y,
                 n_out,
@@ -237,7 +344,8 @@ impl Dense {
 
     /// [`Dense::accumulate_param_grads`] with the kernels, or with `overwrite` the gradients
     /// of this pass alone (saving the zeroing sweep and the read of the old values); `scratch`
-    /// holds the packed `dz` (at least `kernel::packed_len(batch, out)` long).
+    /// holds the packed `dz` (at least `kernel::packed_len(batch, out)` long), and `bf16` the
+    /// bf16 `x^T` and `dz` of a layer with bf16 weights.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn param_grads_packed(
         &self,
@@ -247,6 +355,7 @@ impl Dense {
         d_pre: &[f32],
         batch: usize,
         scratch: &mut [f32],
+        bf16: Option<(&mut PackedA, &mut PackedB)>,
         overwrite: bool,
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
@@ -262,7 +371,19 @@ impl Dense {
         if overwrite {
             d_b.fill(0.0);
         }
-        if narrow(n_out) {
+        if let Some(weights) = &pack.bf16 {
+            let (x_t, dz) = bf16.expect("a bf16 network's cache has bf16 scratch (MlpCache::new)");
+            let token = Some(weights.token);
+            x_t.fill(token, input, Source::Transposed { ld: n_in }, n_in, batch);
+            dz.fill(token, d_pre, Source::Rows { ld: n_out }, batch, n_out);
+            let epilogue = if overwrite {
+                Epilogue::Store
+            } else {
+                Epilogue::Accumulate
+            };
+            amx::gemm_bf16(weights.token, d_w, Layout::Panels, x_t, dz, epilogue);
+            column_sums(d_pre, d_b);
+        } else if narrow(n_out) {
             // The dot-product path only adds; a narrow output's `dW` is row-major.
             if overwrite {
                 d_w.fill(0.0);
@@ -296,7 +417,8 @@ impl Dense {
     }
 
     /// `dL/dx = dz W^T`, times the derivative of `below` when given (then it is the layer
-    /// below's `dL/dz`), through the pack.
+    /// below's `dL/dz`), through the pack; `bf16` is the cache's scratch for `dz` in bf16.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn input_grad_packed(
         &self,
         params: &[f32],
@@ -305,10 +427,15 @@ impl Dense {
         d_input: &mut [f32],
         batch: usize,
         below: Option<Below<'_>>,
+        bf16: Option<&mut PackedA>,
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let d_x = &mut d_input[..batch * n_in];
-        if !pack.ready || pack.input_grad.is_empty() {
+        let bf16_weights = pack
+            .bf16
+            .as_ref()
+            .and_then(|b| Some((b.token, b.w_t.as_ref()?)));
+        if bf16_weights.is_none() && (!pack.ready || pack.input_grad.is_empty()) {
             self.input_grad(params, d_pre, d_x, batch, 1);
             if let Some(below) = below {
                 below
@@ -326,7 +453,11 @@ impl Dense {
             },
         };
         let d_pre = &d_pre[..batch * n_out];
-        if narrow(n_in) {
+        if let Some((token, w_t)) = bf16_weights {
+            let dz = bf16.expect("a bf16 network's cache has bf16 scratch (MlpCache::new)");
+            dz.fill(Some(token), d_pre, Source::Rows { ld: n_out }, batch, n_out);
+            amx::gemm_bf16(token, d_x, Layout::Rows { ld: n_in }, dz, w_t, epilogue);
+        } else if narrow(n_in) {
             let w = &pack.input_grad;
             kernel::dot_rows(
                 d_x, n_in, d_pre, n_out, w, n_out, batch, n_out, n_in, epilogue,

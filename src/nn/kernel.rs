@@ -183,10 +183,19 @@ pub(crate) enum Layout {
 
 impl Layout {
     /// Whether a `rows x cols` matrix in this layout lies in a slice of `len` floats.
-    fn fits(self, len: usize, rows: usize, cols: usize) -> bool {
+    pub(crate) fn fits(self, len: usize, rows: usize, cols: usize) -> bool {
         match self {
             Layout::Rows { ld } => fits(len, rows, cols, ld),
             Layout::Panels => len >= rows * cols,
+        }
+    }
+
+    /// Where element `(r, c)` of a `rows x cols` matrix in this layout lies.
+    #[inline(always)]
+    pub(crate) fn index(self, rows: usize, cols: usize, r: usize, c: usize) -> usize {
+        match self {
+            Layout::Rows { ld } => r * ld + c,
+            Layout::Panels => panel_index(rows, cols, r, c),
         }
     }
 }

@@ -13,16 +13,22 @@
 //! gradients (see `kernel.rs`); every way of changing the parameters rebuilds them:
 //! [`ParamsMut`] does when it is dropped, so an optimiser step costs one packing pass instead
 //! of one per product.
+//!
+//! [`Mlp::set_precision`] switches the products of its wide layers to bf16 on the AMX tiles
+//! (see [`Dense`]); the parameters, gradients and every element-wise pass stay f32, and the
+//! caches made for the network afterwards carry the bf16 scratch those products convert into.
 
 use std::ops::{Deref, DerefMut};
 
 use rand::Rng;
 
 use super::activation::Activation;
-use super::dense::{Below, Dense, DensePack};
+use super::amx::{AmxToken, AmxUnavailable, detect};
+use super::dense::{Below, Bf16Scratch, Dense, DensePack};
 use super::error::NnError;
 use super::init::Init;
 use super::kernel::Aligned;
+use super::precision::Precision;
 
 /// A stack of dense layers, `sizes = [in, h1, ..., out]` (SB3's `net_arch` plus the ends).
 #[derive(Clone, Debug, PartialEq)]
@@ -37,6 +43,10 @@ pub struct Mlp {
     packs: Vec<DensePack>,
     /// Threads of a backward pass (dW and dX side by side); 1 = the calling thread only.
     threads: usize,
+    /// With bf16 precision, the proof that the AMX products may run.
+    bf16: Option<AmxToken>,
+    /// Whether the packs hold what backward passes need (not after [`Mlp::forward_only`]).
+    backward: bool,
 }
 
 /// Mutable access to an [`Mlp`]'s parameters; repacks the weights for the kernels when dropped.
@@ -111,7 +121,7 @@ impl Mlp {
             offsets.push(total);
             total += layer.num_params();
         }
-        let packs = layers.iter().map(|l| l.new_pack(true)).collect();
+        let packs = layers.iter().map(|l| l.new_pack(true, None)).collect();
         let mut mlp = Self {
             layers,
             offsets,
@@ -119,6 +129,8 @@ impl Mlp {
             grads: vec![0.0; total],
             packs,
             threads: 1,
+            bf16: None,
+            backward: true,
         };
         let mut params = mlp.params_mut();
         for l in 0..n_layers {
@@ -141,19 +153,18 @@ impl Mlp {
 
     /// Bytes a network with layer sizes `sizes` holds once built: parameters, gradients and
     /// the packed weights (counted as on a CPU with the kernels; `forward_only` as for
-    /// [`Mlp::forward_only`]). For sizing a learner before allocating it.
-    pub fn bytes_for(sizes: &[usize], forward_only: bool) -> u64 {
-        let floats: usize = sizes
+    /// [`Mlp::forward_only`]; `precision` as for [`Mlp::set_precision`], resolved). For sizing
+    /// a learner before allocating it.
+    pub fn bytes_for(sizes: &[usize], forward_only: bool, precision: Precision) -> u64 {
+        let bf16 = precision == Precision::Bf16;
+        sizes
             .windows(2)
             .map(|w| {
                 let layer = Dense::new(w[0], w[1], Activation::Identity);
-                let (forward, input_grad) = layer.pack_lens(!forward_only);
-                2 * layer.num_params()
-                    + forward.next_multiple_of(16)
-                    + input_grad.next_multiple_of(16)
+                8 * layer.num_params() as u64
+                    + layer.pack_bytes(!forward_only, bf16).next_multiple_of(64)
             })
-            .sum();
-        4 * floats as u64
+            .sum()
     }
 
     /// The layers, input side first.
@@ -251,12 +262,52 @@ impl Mlp {
     /// panels, so a change of its weights (a Polyak update) repacks nothing but the transpose
     /// of a narrow output layer. Backward passes still work, through the portable (slower) path.
     pub fn forward_only(mut self) -> Self {
+        self.backward = false;
+        self.rebuild_packs();
+        self
+    }
+
+    /// Makes the products of the wide layers bf16 on the AMX tiles ([`Precision::Bf16`]), or
+    /// f32 again ([`Precision::F32`]); [`Precision::Auto`] picks as [`Precision::resolve`].
+    /// Caches made for the network before this do not fit it afterwards.
+    ///
+    /// # Errors
+    ///
+    /// For bf16 on a machine without usable AMX-BF16; the network is then unchanged.
+    pub fn set_precision(&mut self, precision: Precision) -> Result<(), AmxUnavailable> {
+        self.bf16 = match precision.resolve()? {
+            Precision::Bf16 => Some(detect()?),
+            Precision::F32 | Precision::Auto => None,
+        };
+        self.rebuild_packs();
+        Ok(())
+    }
+
+    /// A copy computing in f32 from the same parameters: what leaves training (evaluations,
+    /// served and exported policies) is the f32 network, whatever the products trained in.
+    pub fn f32_copy(&self) -> Mlp {
+        let mut copy = self.clone();
+        if copy.bf16.take().is_some() {
+            copy.rebuild_packs();
+        }
+        copy
+    }
+
+    /// The precision of the products: [`Precision::Bf16`] or [`Precision::F32`].
+    pub fn precision(&self) -> Precision {
+        match self.bf16 {
+            Some(_) => Precision::Bf16,
+            None => Precision::F32,
+        }
+    }
+
+    /// New packs for the current precision and backward flag, filled from the parameters.
+    fn rebuild_packs(&mut self) {
         for (layer, pack) in self.layers.iter().zip(&mut self.packs) {
-            *pack = layer.new_pack(false);
+            *pack = layer.new_pack(self.backward, self.bf16);
         }
         let (layers, offsets, params) = (&self.layers, &self.offsets, &self.params);
         repack(layers, offsets, params, &mut self.packs);
-        self
     }
 
     /// Threads of a backward pass (default 1). With 2 or more, each layer's weight gradient and
@@ -322,7 +373,8 @@ impl Mlp {
             } else {
                 &before[l - 1][..]
             };
-            layer.forward_packed(params, &self.packs[l], x, &mut rest[0], batch);
+            let bf16 = cache.bf16.as_mut().map(|s| &mut s.rows);
+            layer.forward_packed(params, &self.packs[l], x, &mut rest[0], batch, bf16);
         }
         let out = batch * self.out_features();
         &cache.outputs[self.layers.len() - 1][..out]
@@ -426,6 +478,10 @@ impl Mlp {
             "batch {batch} exceeds the cache's max_batch {}",
             cache.max_batch
         );
+        assert!(
+            self.bf16.is_none() || cache.bf16.is_some(),
+            "MlpCache was made before its network's precision became bf16"
+        );
     }
 }
 
@@ -461,8 +517,15 @@ fn backward_pass<'c>(
         d_z,
         d_input,
         packed_dz,
+        bf16,
         ..
     } = cache;
+    // The weight gradient converts into `x_t` and `dz`, the input gradient into `rows`, so
+    // the two can run side by side.
+    let (mut bf16_rows, mut bf16_grads) = match bf16 {
+        Some(Bf16Scratch { rows, x_t, dz }) => (Some(rows), Some((x_t, dz))),
+        None => (None, None),
+    };
     layers[top].backward_activation(&outputs[top], d_output, &mut d_z[top % 2], batch);
     for l in (0..n_layers).rev() {
         let (layer, pack) = (&layers[l], &packs[l]);
@@ -491,11 +554,13 @@ fn backward_pass<'c>(
             None
         };
         let p = &params[range.clone()];
+        let bf16_grads = bf16_grads.as_mut().map(|(x_t, dz)| (&mut **x_t, &mut **dz));
+        let bf16_rows = bf16_rows.as_deref_mut();
         let param_grads = |g: &mut [f32], overwrite: bool, scratch: &mut [f32]| {
-            layer.param_grads_packed(g, pack, x, d_pre, batch, scratch, overwrite)
+            layer.param_grads_packed(g, pack, x, d_pre, batch, scratch, bf16_grads, overwrite)
         };
         let input_grad = |dst: &mut [f32], below: Option<Below<'_>>| {
-            layer.input_grad_packed(p, pack, d_pre, dst, batch, below)
+            layer.input_grad_packed(p, pack, d_pre, dst, batch, below, bf16_rows)
         };
         match (grads.as_mut().map(|(g, o)| (&mut g[..], *o)), d_x) {
             // dW and dX of a layer read the same dL/dz and write different buffers: with more
@@ -543,6 +608,8 @@ pub struct MlpCache {
     d_input: Vec<f32>,
     /// dL/dz packed for a weight-gradient product.
     packed_dz: super::kernel::Aligned,
+    /// The bf16 operands of a bf16 network's products.
+    bf16: Option<Bf16Scratch>,
 }
 
 impl MlpCache {
@@ -559,6 +626,9 @@ impl MlpCache {
             d_z: [vec![0.0; max_batch * widest], vec![0.0; max_batch * widest]],
             d_input: vec![0.0; max_batch * sizes[0]],
             packed_dz: super::kernel::Aligned::zeros(super::kernel::packed_len(max_batch, widest)),
+            bf16: mlp
+                .bf16
+                .map(|_| Bf16Scratch::new(max_batch, bf16_widest(mlp.layers()))),
             sizes,
             max_batch,
             batch: 0,
@@ -566,8 +636,17 @@ impl MlpCache {
     }
 
     /// Bytes [`MlpCache::new`] allocates for a network with layer sizes `sizes` and
-    /// `max_batch` rows.
-    pub fn bytes_for(sizes: &[usize], max_batch: usize) -> u64 {
+    /// `max_batch` rows, in `precision` (resolved).
+    pub fn bytes_for(sizes: &[usize], max_batch: usize, precision: Precision) -> u64 {
+        let bf16 = if precision == Precision::Bf16 {
+            let layers: Vec<Dense> = sizes
+                .windows(2)
+                .map(|w| Dense::new(w[0], w[1], Activation::Identity))
+                .collect();
+            Bf16Scratch::bytes_for(max_batch, bf16_widest(&layers))
+        } else {
+            0
+        };
         let widest = sizes.iter().copied().max().unwrap_or(0);
         let (input, hidden_and_output): (usize, usize) = match sizes.split_first() {
             Some((&input, rest)) => (input, rest.iter().sum()),
@@ -575,7 +654,7 @@ impl MlpCache {
         };
         let floats = max_batch * (2 * input + hidden_and_output + 2 * widest)
             + super::kernel::packed_len(max_batch, widest).next_multiple_of(16);
-        4 * floats as u64
+        4 * floats as u64 + bf16
     }
 
     /// The largest batch this cache holds.
@@ -635,4 +714,15 @@ impl MlpCache {
     pub fn output(&self) -> &[f32] {
         self.layer_output(self.outputs.len() - 1)
     }
+}
+
+/// The widest side of the layers whose products run in bf16 (0 when none does): what a
+/// cache's bf16 scratch must hold.
+fn bf16_widest(layers: &[Dense]) -> usize {
+    layers
+        .iter()
+        .filter(|l| l.runs_bf16())
+        .map(|l| l.in_features.max(l.out_features))
+        .max()
+        .unwrap_or(0)
 }

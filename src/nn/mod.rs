@@ -74,6 +74,7 @@ mod gemm;
 mod init;
 mod kernel;
 mod mlp;
+mod precision;
 pub mod safetensors;
 mod simd;
 
@@ -85,6 +86,7 @@ pub use error::NnError;
 pub use flat::{clip_grad_norm, clip_grad_norm_many, grad_norm, polyak_update};
 pub use init::{Init, orthogonal};
 pub use mlp::{Mlp, MlpCache, ParamsMut};
+pub use precision::Precision;
 
 /// `len` deterministic values in [-1, 1), varied by `seed`: operands for the product tests.
 #[cfg(test)]
