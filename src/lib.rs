@@ -5,8 +5,8 @@
 //! knows about gRPC, and the environments know nothing of learning. `checkpoint` is the file
 //! format of training state, below both `algo` and `buffer`, which write into it.
 //! `job` runs training jobs on their own threads with a SQLite store; `server` is the gRPC API.
-//! `render` draws the environments' frames into GIFs for the server (`server -> render ->
-//! dojo_envs`).
+//! `render` encodes the environments' frames as GIFs for the server, drawn by dojo-envs'
+//! rasteriser (`server -> render -> dojo_envs::render::raster`).
 #![warn(missing_docs)]
 
 pub mod algo;

@@ -1,9 +1,10 @@
-//! Frames to pixels: rasterises [`dojo_envs::Frame`]s with tiny-skia and encodes them as an
-//! animated GIF.
+//! Frames to a GIF: encodes [`dojo_envs::Frame`]s, drawn by `dojo_envs::render::raster` (the
+//! one rasteriser, which the Python package's `rgb_array` images use too), as an animated GIF.
 //!
-//! This lives in the server's crate, not in `dojo-envs`: the environments describe what to draw
-//! as data and stay free of graphics libraries (learners and the Python package build them
-//! too), while drawing is only needed where a person looks at an episode.
+//! The drawing lives in `dojo-envs` behind its `raster` feature, which this crate turns on:
+//! learners and benchmarks build the environments without a graphics library, while the server
+//! and the Python package share one rasteriser. What is here is the GIF's own business: its
+//! size limit, palette and encoding.
 //!
 //! The GIF uses one fixed 256-colour palette (a 6x6x6 colour cube and 40 greys), so no frame is
 //! quantised by search, and each image after the first holds only the rectangle that changed
@@ -12,16 +13,12 @@
 
 use std::borrow::Cow;
 
-use dojo_envs::{Frame, Geometry, Rgba};
+use dojo_envs::Frame;
+use dojo_envs::render::raster::{Canvas, image_size};
 use thiserror::Error;
-use tiny_skia::{Color, FillRule, LineCap, Paint, PathBuilder, Pixmap, Stroke, Transform};
 
-/// Default GIF width (pixels).
-pub const DEFAULT_WIDTH: u32 = 400;
-/// Smallest and largest GIF side (pixels).
-pub const MIN_SIDE: u32 = 16;
-/// Largest GIF side (pixels).
-pub const MAX_SIDE: u32 = 800;
+pub use dojo_envs::render::raster::{DEFAULT_WIDTH, MAX_SIDE, MIN_SIDE, SizeError};
+
 /// Most pixels (width x height x images) one GIF may take to draw, about 2.5 s of one core:
 /// 1,000 steps of LunarLander at the default size take 107 million.
 pub const MAX_GIF_PIXELS: u64 = 300_000_000;
@@ -30,98 +27,14 @@ pub const MAX_GIF_PIXELS: u64 = 300_000_000;
 #[derive(Debug, Error)]
 pub enum RenderError {
     /// The requested size or the number of images is out of range.
-    #[error("{field}: {message}")]
-    Size {
-        /// The request field to change.
-        field: &'static str,
-        /// What is wrong and what is allowed.
-        message: String,
-    },
+    #[error(transparent)]
+    Size(#[from] SizeError),
     /// There is nothing to draw.
     #[error("no frames to draw")]
     NoFrames,
     /// The encoder failed (it writes to memory, so this is a bug).
     #[error("encoding the GIF: {0}")]
     Encode(#[from] gif::EncodingError),
-}
-
-/// The image size for frames of `view`'s aspect at `width` pixels (0: the default).
-pub fn image_size(frame: &Frame, width: u32) -> Result<(u32, u32), RenderError> {
-    let width = if width == 0 { DEFAULT_WIDTH } else { width };
-    if !(MIN_SIDE..=MAX_SIDE).contains(&width) {
-        return Err(RenderError::Size {
-            field: "width",
-            message: format!("{width} is outside {MIN_SIDE} to {MAX_SIDE} pixels"),
-        });
-    }
-    let aspect = frame.view.aspect();
-    let height = (width as f32 / aspect).round();
-    if !(height.is_finite() && (MIN_SIDE as f32..=MAX_SIDE as f32).contains(&height)) {
-        return Err(RenderError::Size {
-            field: "width",
-            message: format!(
-                "at {width} pixels wide the view ({aspect:.3} wide per unit high) would be \
-                 {height} pixels high, outside {MIN_SIDE} to {MAX_SIDE}"
-            ),
-        });
-    }
-    Ok((width, height as u32))
-}
-
-/// Draws `frame` into `pixmap`, the frame's view filling the image with y up.
-pub fn draw(frame: &Frame, pixmap: &mut Pixmap) {
-    let v = frame.view;
-    let sx = pixmap.width() as f32 / (v.x_max - v.x_min);
-    let sy = pixmap.height() as f32 / (v.y_max - v.y_min);
-    let to_pixels = Transform::from_row(sx, 0.0, 0.0, -sy, -v.x_min * sx, v.y_max * sy);
-    pixmap.fill(color(frame.background));
-    let mut paint = Paint {
-        anti_alias: true,
-        ..Paint::default()
-    };
-    for shape in &frame.shapes {
-        paint.set_color(color(shape.color));
-        match &shape.geometry {
-            Geometry::Polygon(points) => {
-                let mut path = PathBuilder::new();
-                let mut corners = points.iter();
-                if let Some(p) = corners.next() {
-                    path.move_to(p[0], p[1]);
-                }
-                for p in corners {
-                    path.line_to(p[0], p[1]);
-                }
-                path.close();
-                // A degenerate polygon (fewer than 3 corners) has no path; nothing to fill.
-                if let Some(path) = path.finish() {
-                    pixmap.fill_path(&path, &paint, FillRule::Winding, to_pixels, None);
-                }
-            }
-            Geometry::Circle { center, radius } => {
-                if let Some(path) = PathBuilder::from_circle(center[0], center[1], *radius) {
-                    pixmap.fill_path(&path, &paint, FillRule::Winding, to_pixels, None);
-                }
-            }
-            Geometry::Line { from, to, width } => {
-                let mut path = PathBuilder::new();
-                path.move_to(from[0], from[1]);
-                path.line_to(to[0], to[1]);
-                let stroke = Stroke {
-                    width: *width,
-                    line_cap: LineCap::Round,
-                    ..Stroke::default()
-                };
-                if let Some(path) = path.finish() {
-                    pixmap.stroke_path(&path, &paint, &stroke, to_pixels, None);
-                }
-            }
-        }
-    }
-}
-
-fn color(c: Rgba) -> Color {
-    let [r, g, b, a] = c.0;
-    Color::from_rgba8(r, g, b, a)
 }
 
 /// The fixed palette: 216 colours of a 6x6x6 cube, then 40 greys, as RGB triples.
@@ -160,19 +73,14 @@ pub fn gif(frames: &[Frame], width: u32) -> Result<Vec<u8>, RenderError> {
     let (w, h) = image_size(first, width)?;
     let pixels = u64::from(w) * u64::from(h) * frames.len() as u64;
     if pixels > MAX_GIF_PIXELS {
-        return Err(RenderError::Size {
-            field: "width",
-            message: format!(
-                "{} images of {w}x{h} pixels are {pixels} pixels to draw, more than \
-                 {MAX_GIF_PIXELS}: ask for a smaller width or fewer max_steps",
-                frames.len()
-            ),
-        });
+        return Err(SizeError::width(format!(
+            "{} images of {w}x{h} pixels are {pixels} pixels to draw, more than \
+             {MAX_GIF_PIXELS}: ask for a smaller width or fewer max_steps",
+            frames.len()
+        ))
+        .into());
     }
-    let mut pixmap = Pixmap::new(w, h).ok_or_else(|| RenderError::Size {
-        field: "width",
-        message: format!("cannot make a {w}x{h} image"),
-    })?;
+    let mut canvas = Canvas::new(w, h)?;
     // GIF delays are in hundredths of a second; at least 2, below which viewers slow down.
     let delay = ((first.dt * 100.0).round() as u16).max(2);
     let mut out = Vec::new();
@@ -185,9 +93,9 @@ pub fn gif(frames: &[Frame], width: u32) -> Result<Vec<u8>, RenderError> {
         let mut current = vec![0u8; n];
         let mut patch = Vec::with_capacity(n);
         for frame in frames {
-            draw(frame, &mut pixmap);
+            canvas.draw(frame);
             // Every pixel is opaque (the background is), so premultiplied equals straight.
-            for (i, px) in pixmap.data().chunks_exact(4).enumerate() {
+            for (i, px) in canvas.rgba().chunks_exact(4).enumerate() {
                 current[i] = index(px[0], px[1], px[2]);
             }
             let (left, top, pw, ph) = if previous.is_empty() {

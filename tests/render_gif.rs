@@ -1,9 +1,9 @@
-//! The GIF rasteriser on its own: y is up, the view fills the image, images after the first
-//! carry only what changed, and sizes out of range are refused naming the field.
+//! The GIF encoder on its own: images after the first carry only what changed, and sizes out of
+//! range are refused naming the field. (The drawing itself, y up and the view filling the
+//! image, is tested with the rasteriser in `dojo_envs::render::raster`.)
 
-use dojo::render::{RenderError, draw, gif};
+use dojo::render::{RenderError, gif};
 use dojo_envs::{Frame, Rgba, View};
-use tiny_skia::Pixmap;
 
 fn square(at: f32) -> Frame {
     let view = View {
@@ -20,17 +20,6 @@ fn square(at: f32) -> Frame {
         vec![[at, 0.0], [at + 0.5, 0.0], [at + 0.5, 0.5], [at, 0.5]],
     );
     f
-}
-
-#[test]
-fn y_is_up_and_the_view_fills_the_image() {
-    let mut pixmap = Pixmap::new(40, 20).unwrap();
-    draw(&square(0.0), &mut pixmap);
-    let at = |x: u32, y: u32| pixmap.pixel(x, y).unwrap();
-    // The box is in the lower left quarter: bottom rows of the image, left columns.
-    assert_eq!((at(2, 17).red(), at(2, 17).green()), (255, 0));
-    assert_eq!(at(2, 2).green(), 255, "above the box is white");
-    assert_eq!(at(30, 17).green(), 255, "right of it too");
 }
 
 #[test]

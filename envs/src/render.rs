@@ -1,10 +1,16 @@
 //! Pictures of an environment's state: vector shapes in world coordinates.
 //!
 //! A [`Frame`] is data, not pixels: polygons, circles and line segments in the simulation's own
-//! units with a view rectangle, read from the bodies' poses. Rasterising is left to the caller
-//! (the server draws GIFs), so this crate pulls in no graphics library and a frame can be drawn
-//! at any size, or checked against the state in a test. Frames are only built when asked for;
-//! stepping never builds one.
+//! units with a view rectangle, read from the bodies' poses, so a frame can be drawn at any size
+//! or checked against the state in a test. Frames are only built when asked for; stepping never
+//! builds one.
+//!
+//! Pixels come from [`raster`], behind the cargo feature `raster` (tiny-skia): the server's GIFs
+//! and the Python package's `rgb_array` images are drawn by it. Without the feature this crate
+//! pulls in no graphics library.
+
+#[cfg(feature = "raster")]
+pub mod raster;
 
 /// A colour, 8 bits per channel, straight (not premultiplied) alpha.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

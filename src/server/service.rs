@@ -279,7 +279,7 @@ impl DojoService for Api {
             let episode = manager.render_episode(id, actor, r.seed, r.max_steps)?;
             let gif = if gif {
                 let bytes = render::gif(&episode.frames, r.width).map_err(|e| match e {
-                    render::RenderError::Size { field, message } => {
+                    render::RenderError::Size(render::SizeError { field, message }) => {
                         JobError::invalid(field, message)
                     }
                     e => JobError::Internal(e.to_string()),
