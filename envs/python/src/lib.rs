@@ -7,18 +7,23 @@
 //! Every numpy array these classes read or write is created here once and reused, so a step
 //! allocates nothing: Python copies actions into [`PyEnv::action`] / [`PyVecEnv::actions`] and
 //! the vectorised results are written into the same output arrays every step.
+//!
+//! Rendering draws [`Env::frame`]s with `dojo_envs::render::raster` (the cargo feature
+//! `raster`, the server's rasteriser) into a new uint8 array per image, since callers keep
+//! images (a video recorder keeps every one); the tiny-skia canvas is kept between calls.
 
 use std::sync::{Mutex, MutexGuard};
 
+use dojo_envs::render::raster::{Canvas, MAX_SIDE, MIN_SIDE, SizeError, image_size};
 use dojo_envs::{
-    ENVS, Env, EnvError, GoalSpec, ParamKind, ParamSpec, ParamValue, Params, ResetOptions,
+    ENVS, Env, EnvError, Frame, GoalSpec, ParamKind, ParamSpec, ParamValue, Params, ResetOptions,
     RewardType, VecEnv, check_names, entry,
 };
 use numpy::ndarray::Dimension;
-use numpy::{Element, PyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2};
+use numpy::{Element, PyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyBytes, PyDict, PyList, PyString};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyList, PyString, PyTuple};
 
 /// The Python exception for an environment error, with the Rust message unchanged.
 fn env_error(e: EnvError) -> PyErr {
@@ -93,6 +98,76 @@ unsafe fn owned_slice<'a, T: Element, D: Dimension>(
 ) -> PyResult<&'a mut [T]> {
     // SAFETY: forwarded from this function's contract; `as_slice_mut` itself checks contiguity.
     unsafe { array.as_slice_mut() }.map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// A size error as Python sees it: about the `render_width` keyword of the Python classes.
+fn size_error(e: SizeError) -> PyErr {
+    PyValueError::new_err(format!("render_width: {}", e.message))
+}
+
+/// `(width, height)` of `frame` drawn `width` pixels wide. Unlike [`image_size`], 0 is refused
+/// rather than taken for the server's default: the Python classes always name a width. (A
+/// `u64`, so that a huge Python int gets this message rather than an `OverflowError`.)
+fn render_size(frame: &Frame, width: u64) -> PyResult<(u32, u32)> {
+    match u32::try_from(width) {
+        Ok(w) if w != 0 => image_size(frame, w).map_err(size_error),
+        _ => Err(size_error(SizeError::width(format!(
+            "{width} is outside {MIN_SIDE} to {MAX_SIDE} pixels"
+        )))),
+    }
+}
+
+/// The kept canvas when it is `width` x `height`, else a new one of that size in its place.
+fn fitted(slot: &mut Option<Canvas>, width: u32, height: u32) -> Result<&mut Canvas, SizeError> {
+    if slot
+        .as_ref()
+        .is_some_and(|c| (c.width(), c.height()) != (width, height))
+    {
+        *slot = None;
+    }
+    match slot {
+        Some(c) => Ok(c),
+        None => Ok(slot.insert(Canvas::new(width, height)?)),
+    }
+}
+
+/// Draws `frames` into new uint8 arrays `[height, width, 3]` (one each), the GIL released while
+/// drawing into them.
+fn draw_frames<'py>(
+    py: Python<'py>,
+    canvas: &mut Option<Canvas>,
+    frames: &[Frame],
+    width: u64,
+) -> PyResult<Vec<Bound<'py, PyArray3<u8>>>> {
+    let mut sizes = Vec::with_capacity(frames.len());
+    let mut images = Vec::with_capacity(frames.len());
+    for frame in frames {
+        let (w, h) = render_size(frame, width)?;
+        sizes.push((w, h));
+        images.push(PyArray3::<u8>::zeros(
+            py,
+            [h as usize, w as usize, 3],
+            false,
+        ));
+    }
+    let mut outs = Vec::with_capacity(images.len());
+    for image in &images {
+        // SAFETY: each array was created just above (contiguous, this module's) and no Python
+        // code has seen it yet, so nothing else reads or writes its data, also while the GIL is
+        // released below; each slice is the only reference into its array.
+        let out = unsafe { image.as_slice_mut() };
+        outs.push(out.map_err(|e| PyRuntimeError::new_err(e.to_string()))?);
+    }
+    py.detach(|| {
+        for ((frame, out), &(w, h)) in frames.iter().zip(outs).zip(&sizes) {
+            let canvas = fitted(canvas, w, h)?;
+            canvas.draw(frame);
+            canvas.write_rgb(out);
+        }
+        Ok(())
+    })
+    .map_err(size_error)?;
+    Ok(images)
 }
 
 /// The registry as Python data: id, summary, default spec and parameter table of every env.
@@ -231,6 +306,8 @@ struct PyEnv {
     /// Python writes the next action here; read by `step`.
     action: Py<PyArray1<f32>>,
     action_copy: Vec<f32>,
+    /// What `render` draws into, made at the first call.
+    canvas: Option<Canvas>,
 }
 
 impl PyEnv {
@@ -263,6 +340,7 @@ impl PyEnv {
             env: Mutex::new(env),
             action: PyArray1::zeros(py, act_dim, false).unbind(),
             action_copy: vec![0.0; act_dim],
+            canvas: None,
         })
     }
 
@@ -352,6 +430,27 @@ impl PyEnv {
     fn load_state(&mut self, state: &[u8]) -> PyResult<()> {
         self.env()?.load_state(state).map_err(env_error)
     }
+
+    /// Seconds of simulation one step covers (the frames' `dt`).
+    fn frame_dt(&self) -> PyResult<f32> {
+        Ok(self.locked()?.frame().dt)
+    }
+
+    /// `(height, width)` of the images `render(width)` makes; a `ValueError` naming
+    /// `render_width` when either side would be outside 16 to 800 pixels.
+    fn render_size(&self, width: u64) -> PyResult<(u32, u32)> {
+        let (w, h) = render_size(&self.locked()?.frame(), width)?;
+        Ok((h, w))
+    }
+
+    /// The current state drawn `width` pixels wide, as a new uint8 array `[height, width, 3]`.
+    fn render<'py>(&mut self, py: Python<'py>, width: u64) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let frame = self.env()?.frame();
+        let mut images = draw_frames(py, &mut self.canvas, &[frame], width)?;
+        images
+            .pop()
+            .ok_or_else(|| PyRuntimeError::new_err("no image drawn"))
+    }
 }
 
 /// N copies stepped together with same-step automatic reset, writing into fixed numpy arrays.
@@ -374,6 +473,8 @@ struct PyVecEnv {
     /// For goal environments: success of the current and of the final observations.
     is_success: Py<PyArray1<f64>>,
     final_is_success: Py<PyArray1<f64>>,
+    /// What `render` draws into, made at the first call and shared by the copies.
+    canvas: Option<Canvas>,
 }
 
 /// Copies observations into the `observations` array and, for goal environments, their
@@ -439,6 +540,7 @@ impl PyVecEnv {
             episode_lengths: PyArray1::zeros(py, n, false).unbind(),
             is_success: PyArray1::zeros(py, n, false).unbind(),
             final_is_success: PyArray1::zeros(py, n, false).unbind(),
+            canvas: None,
         })
     }
 
@@ -596,6 +698,31 @@ impl PyVecEnv {
         env.load_state(state).map_err(env_error)?;
         let obs = env.observations();
         publish(py, goal.as_ref(), obs, *obs_dim, observations, is_success)
+    }
+
+    /// Seconds of simulation one step covers (the frames' `dt`).
+    fn frame_dt(&self) -> PyResult<f32> {
+        let env = self.env.lock().map_err(poisoned)?;
+        Ok(env.frame(0).map_err(env_error)?.dt)
+    }
+
+    /// `(height, width)` of the images `render(width)` makes, as `Env.render_size`.
+    fn render_size(&self, width: u64) -> PyResult<(u32, u32)> {
+        let env = self.env.lock().map_err(poisoned)?;
+        let (w, h) = render_size(&env.frame(0).map_err(env_error)?, width)?;
+        Ok((h, w))
+    }
+
+    /// Every copy's current state drawn `width` pixels wide: a tuple of new uint8 arrays
+    /// `[height, width, 3]`, copy `i` at index `i`, all drawn with the GIL released once.
+    fn render<'py>(&mut self, py: Python<'py>, width: u64) -> PyResult<Bound<'py, PyTuple>> {
+        let env = self.env.get_mut().map_err(poisoned)?;
+        let frames = (0..env.num_envs())
+            .map(|i| env.frame(i))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(env_error)?;
+        let images = draw_frames(py, &mut self.canvas, &frames, width)?;
+        PyTuple::new(py, images)
     }
 }
 

@@ -1,4 +1,4 @@
-"""Shared fixtures: the Rust reference trajectories, written by a Rust example in this run."""
+"""Shared fixtures: Rust references (trajectories, server GIFs) written by Rust examples now."""
 
 from __future__ import annotations
 
@@ -35,3 +35,25 @@ def trajectories(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     ]
     subprocess.run(cmd, cwd=ROOT, check=True)
     return json.loads(out.read_text())
+
+
+@pytest.fixture(scope="session")
+def server_gifs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """The folder and index of ``examples/python_gifs.rs``'s GIFs, one seeded episode each.
+
+    Each is what the server's RenderEpisode sends for those frames (``dojo::render::gif``),
+    made now by this checkout's Rust code.
+    """
+    out = tmp_path_factory.mktemp("gifs")
+    cmd = [
+        os.environ.get("CARGO", "cargo"),
+        "run",
+        "--release",
+        "--quiet",
+        "--example",
+        "python_gifs",
+        "--",
+        str(out),
+    ]
+    subprocess.run(cmd, cwd=ROOT, check=True)
+    return out, json.loads((out / "index.json").read_text())

@@ -152,16 +152,6 @@ def test_gymnasium_time_limit_argument_is_honoured():
     assert flags.index(True) == 249
 
 
-def test_render_mode_rgb_array_is_not_available_yet():
-    with pytest.raises(ValueError, match="render_mode='rgb_array' is not available yet"):
-        gymnasium.make("dojo/CartPole-v1", render_mode="rgb_array")
-    with pytest.raises(ValueError, match="not available yet"):
-        dojo_envs.make_vec("dojo/CartPole-v1", 2, render_mode="rgb_array")
-    assert gymnasium.make("dojo/CartPole-v1", render_mode=None).render_mode is None
-    with pytest.raises(dojo_envs.RenderModeNotAvailable):
-        gymnasium.make("dojo/CartPole-v1", render_mode="human")
-
-
 def test_calling_errors_are_exceptions_not_crashes():
     env = dojo_envs.DojoEnv("CartPole-v1")
     with pytest.raises(RuntimeError, match="call reset first"):

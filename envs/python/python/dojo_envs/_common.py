@@ -1,4 +1,4 @@
-"""Pieces the single and vectorised environments share: spaces, seeds, render mode."""
+"""Pieces the single and vectorised environments share: spaces, seeds, rendering."""
 
 from __future__ import annotations
 
@@ -10,23 +10,54 @@ from gymnasium import spaces
 #: Gymnasium-Robotics' keys of a goal environment's observation dict.
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
+#: The render modes dojo environments draw: Gymnasium's ``rgb_array`` (a ``uint8`` array of
+#: shape ``(height, width, 3)``). ``gymnasium.make`` adds ``rgb_array_list`` (its
+#: ``RenderCollection``) and ``human`` (its ``HumanRendering``, which needs pygame) on top.
+RENDER_MODES = ("rgb_array",)
+
+#: Image widths by default (pixels), Gymnasium's sizes for its own versions of these
+#: environments: Pendulum 500x500, CartPole and LunarLander 600x400. The height follows the
+#: environment's view (FetchReach's side and top views: 600x272).
+DEFAULT_RENDER_WIDTH = 600
+_RENDER_WIDTHS = {"Pendulum-v1": 500}
+
 
 class RenderModeNotAvailable(ValueError, TypeError):
-    """A render mode other than ``None``: dojo-envs does not draw frames yet.
+    """A render mode other than ``None`` and ``"rgb_array"``.
 
-    Also a ``TypeError``, which is how an environment that takes no render mode fails, so
-    that callers that try ``render_mode="rgb_array"`` first and fall back on ``TypeError``
-    (Stable-Baselines3's ``make_vec_env``) get a working environment.
+    Also a ``TypeError``, which is how an environment that takes no render mode fails, so that
+    callers that try a render mode first and fall back on ``TypeError`` (as Stable-Baselines3's
+    ``make_vec_env`` does with ``rgb_array``) still get a working environment.
     """
 
 
 def check_render_mode(render_mode: str | None) -> None:
-    """Accepts only ``None``: dojo-envs does not draw frames yet (another issue)."""
-    if render_mode is not None:
+    """Accepts ``None`` and the modes in ``RENDER_MODES``; raises naming them otherwise."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        supported = ", ".join(repr(m) for m in RENDER_MODES)
         raise RenderModeNotAvailable(
-            f"render_mode={render_mode!r} is not available yet: dojo-envs does not render "
-            "frames so far; only render_mode=None is accepted"
+            f"render_mode={render_mode!r} is not supported: dojo environments render "
+            f"{supported} (or nothing, with render_mode=None)"
         )
+
+
+def pick_render_width(dojo_id: str, width: Any) -> int:
+    """The image width to draw ``dojo_id`` at: ``width``, or the default when it is ``None``.
+
+    Only the type is checked here; the range (and the height it gives) is checked by the Rust
+    rasteriser when the environment is made with ``render_mode="rgb_array"``.
+    """
+    if width is None:
+        return _RENDER_WIDTHS.get(dojo_id, DEFAULT_RENDER_WIDTH)
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
+        raise ValueError(f"render_width must be a positive integer (pixels), got {width!r}")
+    return int(width)
+
+
+def render_fps(dt: float) -> int | float:
+    """Gymnasium's ``metadata["render_fps"]`` for steps of ``dt`` seconds: real time."""
+    fps = 1.0 / dt
+    return round(fps) if abs(fps - round(fps)) < 1e-3 else fps
 
 
 def check_seed(seed: Any) -> int | None:

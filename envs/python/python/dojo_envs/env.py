@@ -9,11 +9,14 @@ import numpy as np
 
 from dojo_envs import _core
 from dojo_envs._common import (
+    RENDER_MODES,
     box,
     check_render_mode,
     check_seed,
     goal_views,
     observation_space,
+    pick_render_width,
+    render_fps,
     rewards_for,
     time_limit_max,
 )
@@ -25,16 +28,25 @@ class DojoEnv(gymnasium.Env):
     """A dojo environment; observations float32 with the Rust bounds, rewards Python floats.
 
     ``reset`` options: ``{"state": [...]}`` starts from an explicit physical state (Pendulum
-    and CartPole; see the Rust ``ResetOptions``). Rendering is not available yet.
+    and CartPole; see the Rust ``ResetOptions``).
+
+    Rendering: with ``render_mode="rgb_array"``, ``render()`` draws the current state (the
+    Rust ``Env::frame``, rasterised by ``dojo_envs::render::raster``, the server's GIF
+    rasteriser) into a new ``uint8`` array of shape ``(height, width, 3)``, the GIL released
+    while drawing. ``render_width`` sets the width in pixels (16 to 800; default Gymnasium's:
+    500 for Pendulum, 600 for the others); the height follows the environment's view.
+    ``metadata["render_fps"]`` is real time, one frame per step of the simulation's ``dt``.
+    Nothing is drawn unless ``render()`` is called.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES)}
 
     def __init__(
         self,
         dojo_id: str,
         render_mode: str | None = None,
         gymnasium_time_limit: bool = False,
+        render_width: int | None = None,
         **params: Any,
     ) -> None:
         """Makes Rust environment ``dojo_id`` (no ``dojo/`` prefix) with its parameters.
@@ -42,8 +54,11 @@ class DojoEnv(gymnasium.Env):
         With ``gymnasium_time_limit`` (how ``gymnasium.make`` builds it) Gymnasium's
         ``TimeLimit`` truncates episodes, so the Rust limit is set to its maximum; otherwise
         the Rust ``max_episode_steps`` parameter (default from the registry) does.
+        ``render_mode`` is ``None`` or ``"rgb_array"``; ``render_width`` (pixels) is the image
+        width for the latter.
         """
         check_render_mode(render_mode)
+        width = pick_render_width(dojo_id, render_width)
         if gymnasium_time_limit:
             if "max_episode_steps" in params:
                 raise ValueError(
@@ -54,7 +69,15 @@ class DojoEnv(gymnasium.Env):
         self._core = _core.Env(dojo_id, **params)
         self._spec = self._core.spec()
         self._action = self._core.action
-        self.render_mode = None
+        self.render_mode = render_mode
+        self._render_width = width
+        if render_mode is not None:
+            self._core.render_size(width)  # a ValueError naming render_width, now, not later
+        # Per instance: the frame rate is each environment's own (the class has the modes).
+        self.metadata = {
+            "render_modes": list(RENDER_MODES),
+            "render_fps": render_fps(self._core.frame_dt()),
+        }
         self.observation_space = observation_space(self._spec)
         self.action_space = box(self._spec["action_low"], self._spec["action_high"])
 
@@ -82,6 +105,22 @@ class DojoEnv(gymnasium.Env):
         np.copyto(self._action, action, casting="same_kind")
         obs, reward, terminated, truncated = self._core.step()
         return self._observation(obs), reward, terminated, truncated, self._info()
+
+    def render(self) -> np.ndarray | None:
+        """The current state as a new ``uint8`` RGB array ``(height, width, 3)``.
+
+        Before the first reset it shows the environment's initial pose. With
+        ``render_mode=None`` it warns, as Gymnasium's environments do, and returns ``None``.
+        """
+        if self.render_mode is None:
+            name = self.spec.id if self.spec is not None else self._spec["id"]
+            gymnasium.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "You can specify the render_mode at initialization, "
+                f'e.g. gymnasium.make("{name}", render_mode="rgb_array")'
+            )
+            return None
+        return self._core.render(self._render_width)
 
     def save_state(self) -> bytes:
         """The complete Rust state; ``load_state`` of it makes later steps bit-identical."""

@@ -16,23 +16,33 @@ rewards, terminations, truncations and the arrays in ``infos``), overwritten in 
 next ``reset``/``step``; nothing is allocated for them per step. Callers that keep results past
 the next call must copy them (``np.copy``), and must not read or write them from another thread
 while a step runs.
+
+Rendering: with ``render_mode="rgb_array"``, ``render()`` returns a tuple of ``num_envs`` new
+``uint8`` arrays ``(height, width, 3)``, copy ``i``'s current state at index ``i``, as
+Gymnasium's ``SyncVectorEnv`` returns its sub-environments' frames; all are drawn in one call
+with the GIL released. A copy whose episode just ended shows its next episode's first state
+(same-step autoreset).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from dojo_envs import _core
 from dojo_envs._common import (
+    RENDER_MODES,
     box,
     check_render_mode,
     check_seed,
     goal_views,
     observation_space,
+    pick_render_width,
+    render_fps,
     rewards_for,
 )
 
@@ -40,13 +50,25 @@ from dojo_envs._common import (
 class DojoVectorEnv(VectorEnv):
     """``num_envs`` copies of one dojo environment, stepped together in Rust (GIL released)."""
 
-    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata: dict[str, Any] = {
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "render_modes": list(RENDER_MODES),
+    }
 
     def __init__(
-        self, dojo_id: str, num_envs: int, render_mode: str | None = None, **params: Any
+        self,
+        dojo_id: str,
+        num_envs: int,
+        render_mode: str | None = None,
+        render_width: int | None = None,
+        **params: Any,
     ) -> None:
-        """Makes ``num_envs`` copies of Rust environment ``dojo_id`` with its parameters."""
+        """Makes ``num_envs`` copies of Rust environment ``dojo_id`` with its parameters.
+
+        ``render_mode`` and ``render_width`` are as for ``DojoEnv``.
+        """
         check_render_mode(render_mode)
+        width = pick_render_width(dojo_id, render_width)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if num_envs < 1:
@@ -54,7 +76,15 @@ class DojoVectorEnv(VectorEnv):
         self._core = _core.VecEnv(dojo_id, int(num_envs), **params)
         spec = self._core.spec()
         self.num_envs = int(num_envs)
-        self.render_mode = None
+        self.render_mode = render_mode
+        self._render_width = width
+        if render_mode is not None:
+            self._core.render_size(width)  # a ValueError naming render_width, now, not later
+        self.metadata = {
+            **type(self).metadata,
+            "render_modes": list(RENDER_MODES),
+            "render_fps": render_fps(self._core.frame_dt()),
+        }
         self.single_observation_space = observation_space(spec)
         self.single_action_space = box(spec["action_low"], spec["action_high"])
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -124,6 +154,19 @@ class DojoVectorEnv(VectorEnv):
             np.copyto(self._final_obs, self._final_rows, where=self._done)
             infos.update(self._done_info)
         return self._observations, self._rewards, self._terminated, self._truncated, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Every copy's current state as new ``uint8`` RGB arrays ``(height, width, 3)``.
+
+        With ``render_mode=None`` it warns and returns ``None``, as the single env does.
+        """
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "You are calling render method without specifying any render mode; "
+                'pass render_mode="rgb_array" to make_vec'
+            )
+            return None
+        return self._core.render(self._render_width)
 
     def compute_reward(
         self, achieved_goal: Any, desired_goal: Any, info: Any = None
