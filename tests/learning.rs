@@ -3,6 +3,9 @@
 //! Budgets are small (64x64 networks, batch 64, a few thousand steps, a couple of seconds each
 //! in an optimised build) with fixed seeds; a random policy scores about -1200 on Pendulum, the
 //! threshold is -400, and these runs evaluate between about -100 and -250.
+//!
+//! They run in f32 (`precision` set explicitly, since the default "auto" is bf16 on a CPU with
+//! AMX); `bf16_learning.rs` runs the same checks in bf16.
 
 use dojo::algo::{self, Algo, HyperParams, LearnError, LearnerSpec, VecSink};
 use dojo_envs::Params;
@@ -15,6 +18,7 @@ fn small(algo: Algo, steps: u64, seed: u64, extra: &[(&str, serde_json::Value)])
         ("net_arch", json!([64, 64])),
         ("batch_size", json!(64)),
         ("learning_starts", json!(1000)),
+        ("precision", json!("f32")),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
@@ -300,8 +304,9 @@ fn fetch(steps: u64, seed: u64, extra: &[(&str, serde_json::Value)]) -> LearnerS
         algo: Algo::Sac,
         env_id: "FetchReach-v4".to_owned(),
         env_params: Params::new(),
-        hyperparams: extra
+        hyperparams: [("precision", json!("f32"))]
             .iter()
+            .chain(extra)
             .map(|(k, v)| ((*k).to_owned(), v.clone()))
             .collect(),
         seed,

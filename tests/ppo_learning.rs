@@ -4,7 +4,8 @@
 //!
 //! The CartPole run uses the zoo's CartPole-v1 settings (8 envs, n_steps 32, 20 epochs, linear
 //! decay of learning rate and clip range) over 50,000 steps, under a second in an optimised
-//! build; a random policy balances for about 20 steps, the cap is 500.
+//! build; a random policy balances for about 20 steps, the cap is 500. Everything here runs in
+//! f32 (`precision` set explicitly); `bf16_learning.rs` has PPO in bf16.
 
 use dojo::algo::ppo::Ppo;
 use dojo::algo::{self, Algo, HyperParams, Learner, LearnerSpec, VecSink};
@@ -14,8 +15,9 @@ use serde_json::json;
 mod learning_common;
 
 fn spec(env: &str, steps: u64, seed: u64, extra: &[(&str, serde_json::Value)]) -> LearnerSpec {
-    let hyperparams: HyperParams = extra
+    let hyperparams: HyperParams = [("precision", json!("f32"))]
         .iter()
+        .chain(extra)
         .map(|(k, v)| ((*k).to_owned(), v.clone()))
         .collect();
     LearnerSpec {

@@ -137,7 +137,7 @@ pub struct PpoConfig {
     /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
     /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
     /// CPU has AMX-BF16). Resolved when the run starts; the checkpoint keeps the resolved
-    /// value. Default "f32".
+    /// value; a field missing from an older checkpoint reads as "f32". Default "auto".
     #[serde(default)]
     pub precision: Precision,
 }
@@ -166,7 +166,7 @@ impl Default for PpoConfig {
             log_std_init: 0.0,
             ortho_init: true,
             threads: 1,
-            precision: Precision::default(),
+            precision: Precision::Auto,
         }
     }
 }

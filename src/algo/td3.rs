@@ -77,7 +77,7 @@ pub struct Td3Config {
     /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
     /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
     /// CPU has AMX-BF16). Resolved when the run starts; the checkpoint keeps the resolved
-    /// value. Default "f32".
+    /// value; a field missing from an older checkpoint reads as "f32". Default "auto".
     #[serde(default)]
     pub precision: Precision,
 }
@@ -106,7 +106,7 @@ impl Default for Td3Config {
             n_sampled_goal: 4,
             goal_selection_strategy: GoalStrategy::Future,
             normalize: false,
-            precision: Precision::default(),
+            precision: Precision::Auto,
         }
     }
 }

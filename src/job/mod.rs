@@ -36,7 +36,7 @@ pub use event::update_summary;
 pub use event::{Event, EventKind, JobState, now_ms};
 use handle::{JobHandle, StopRequest, lock};
 pub use policy_file::Snapshot;
-pub use render::{Actor, Episode, MAX_RENDER_STEPS};
+pub use render::{Actor, Episode, MAX_RENDER_STEPS, MAX_RENDERS, RenderSlot};
 pub use retention::{CheckpointChoice, CheckpointInfo, Retention};
 pub use runner::{due, eval_seed};
 pub use spec::{
@@ -92,6 +92,8 @@ pub(crate) struct Shared {
     /// order; maps each client `request_id` to the job it created.
     submissions: Mutex<HashMap<String, u64>>,
     shutdown: watch::Sender<bool>,
+    /// RenderEpisode calls in progress, at most [`render::MAX_RENDERS`].
+    renders: render::RenderSlots,
 }
 
 /// The job service: submit, query, stop, watch and query policies of jobs.
@@ -136,6 +138,7 @@ impl Manager {
             }),
             submissions: Mutex::new(submissions),
             shutdown: watch::channel(false).0,
+            renders: render::RenderSlots::new(render::MAX_RENDERS),
         });
         let manager = Manager { shared };
         match writable {

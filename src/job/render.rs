@@ -1,7 +1,12 @@
 //! One episode of a job's policy, played in a fresh copy of its environment and drawn.
 //!
 //! This runs on the caller's thread (the server's blocking pool), never on a job's runner: it
-//! reads the policy snapshot the runner publishes, so it costs training only its CPU time.
+//! reads the policy snapshot the runner publishes, so it costs training only its CPU time. At
+//! most [`MAX_RENDERS`] run at once (a [`RenderSlot`] each, held through the GIF encoding), so
+//! a burst of calls cannot take every core and the memory of thousands of frames from the jobs.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rand::{RngExt, SeedableRng};
 
@@ -12,6 +17,58 @@ use crate::algo::noise::LearnRng;
 
 /// The most steps one rendered episode may have: a cap on the work and the response size.
 pub const MAX_RENDER_STEPS: u32 = 10_000;
+
+/// RenderEpisode calls a server runs at once; one more is RESOURCE_EXHAUSTED. Each takes a
+/// core for up to a few seconds (a GIF of 10,000 frames), so two per core of this 2-core
+/// machine's class keeps the jobs' runners in front.
+pub const MAX_RENDERS: usize = 4;
+
+/// A counter of renders in progress with a ceiling.
+#[derive(Debug)]
+pub(crate) struct RenderSlots {
+    in_use: Arc<AtomicUsize>,
+    max: usize,
+}
+
+/// One render's place among [`RenderSlots`]; freed when dropped.
+#[derive(Debug)]
+pub struct RenderSlot {
+    in_use: Arc<AtomicUsize>,
+}
+
+impl RenderSlots {
+    /// Room for `max` renders at once.
+    pub(crate) fn new(max: usize) -> Self {
+        Self {
+            in_use: Arc::new(AtomicUsize::new(0)),
+            max,
+        }
+    }
+
+    /// A slot, or RESOURCE_EXHAUSTED when `max` are taken.
+    pub(crate) fn acquire(&self) -> Result<RenderSlot, JobError> {
+        let max = self.max;
+        self.in_use
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < max).then_some(n + 1)
+            })
+            .map_err(|_| {
+                JobError::ResourceExhausted(format!(
+                    "{max} episodes are being rendered, the most this server renders at once; \
+                     try again when one has finished"
+                ))
+            })?;
+        Ok(RenderSlot {
+            in_use: Arc::clone(&self.in_use),
+        })
+    }
+}
+
+impl Drop for RenderSlot {
+    fn drop(&mut self) {
+        self.in_use.fetch_sub(1, Ordering::AcqRel);
+    }
+}
 
 /// Who acts in a rendered episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,6 +107,15 @@ pub struct Episode {
 }
 
 impl Manager {
+    /// A place for one render ([`MAX_RENDERS`] at once); hold it until the response is made.
+    ///
+    /// # Errors
+    ///
+    /// RESOURCE_EXHAUSTED when every place is taken.
+    pub fn render_slot(&self) -> Result<RenderSlot, JobError> {
+        self.shared.renders.acquire()
+    }
+
     /// Plays one episode of job `id` from `seed` for at most `max_steps` steps (0: the
     /// environment's time limit; both capped at [`MAX_RENDER_STEPS`]) and draws every state.
     /// A job without a policy yet is played by a random policy. Blocking: it steps a simulation.
@@ -155,5 +221,33 @@ impl Manager {
             episode.truncated = true;
         }
         Ok(episode)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slots_are_refused_past_the_ceiling_and_freed_when_dropped() {
+        let slots = RenderSlots::new(2);
+        let (a, b) = (
+            slots.acquire().expect("first"),
+            slots.acquire().expect("second"),
+        );
+        let refused = slots.acquire().expect_err("third");
+        assert!(
+            matches!(refused, JobError::ResourceExhausted(_)),
+            "{refused:?}"
+        );
+        assert!(
+            refused
+                .to_string()
+                .contains("2 episodes are being rendered")
+        );
+        drop(a);
+        let c = slots.acquire().expect("a freed slot");
+        drop((b, c));
+        assert_eq!(slots.in_use.load(Ordering::Acquire), 0);
     }
 }

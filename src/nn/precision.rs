@@ -5,7 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use super::amx::{AmxUnavailable, detect};
 
-/// The `precision` hyperparameter of every learner.
+/// The `precision` hyperparameter of every learner. Its `Default` is `F32`, what a run
+/// without the field computed in (the learners' configs default to `Auto`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {

@@ -274,8 +274,10 @@ impl DojoService for Api {
             job::Actor::Policy(which)
         };
         let manager = self.manager.clone();
+        let slot = manager.render_slot().map_err(status)?;
         // Both the episode and the drawing run on the blocking pool, beside the runners.
         let response = blocking(move || {
+            let _slot = slot;
             let episode = manager.render_episode(id, actor, r.seed, r.max_steps)?;
             let gif = if gif {
                 let bytes = render::gif(&episode.frames, r.width).map_err(|e| match e {
