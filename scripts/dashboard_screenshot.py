@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Makes docs/dashboard.png: starts `dojo serve` (target/release/dojo) on a temporary data
 directory, trains two small seeded jobs, opens the dashboard in headless Chromium with both
-curves ticked and saves the page.
+curves ticked and the finished job's episode playing (Watch), and saves the page.
 
 Run from the repository root with the test venv (dojo-client, selenium, pillow):
     .venv/bin/python scripts/dashboard_screenshot.py [--out docs/dashboard.png]
@@ -52,7 +52,7 @@ def main() -> int:
                 while client.get_job(live.job_id).episodes_done < 8:
                     time.sleep(0.5)
             browser = start_browser(Path(tmp) / "chromium-profile")
-            browser.set_window_size(1280, 1250)
+            browser.set_window_size(1280, 1700)
             browser.get(f"http://{server.address}/")
             for job_id in (done.job_id, live.job_id):
                 deadline = time.monotonic() + 30
@@ -66,6 +66,13 @@ def main() -> int:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the curves were not drawn within a minute")
                 time.sleep(0.5)
+            browser.find_element(By.CSS_SELECTOR, f'tr[data-job="{done.job_id}"] .watch').click()
+            canvas = browser.find_element(By.ID, "episode")
+            deadline = time.monotonic() + 30
+            while int(canvas.get_attribute("data-frame") or -1) < 60:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the episode did not play within 30 s")
+                time.sleep(0.1)
             time.sleep(1.5)  # one more table refresh, so progress and curves agree
             image = Image.open(io.BytesIO(browser.get_screenshot_as_png())).convert("RGB")
             # 64 colours keep the text and curves legible at a fraction of the bytes.
