@@ -2,33 +2,35 @@
 //!
 //! proptest generates requests for every RPC of `dojo.v1.DojoService` and for
 //! `grpc.health.v1.Health/Check`: valid small jobs, valid jobs with one field broken, specs
-//! assembled from any names and any `google.protobuf.Value`s, job ids canonical, near-canonical
-//! and garbage, observations of every length and with non-finite values, enums out of range,
-//! and raw bodies (random bytes, truncated or retyped encodings, crafted wire errors, one body
-//! past the 4 MiB message limit). Every request is sent as bytes (`RawCodec`), so typed
-//! requests and malformed ones go through one path, and a raw body that decodes is judged by
-//! the rules of the message it decodes to.
+//! assembled from any names and any `google.protobuf.Value`s, job ids canonical, near-canonical and
+//! garbage, observations of every length and with non-finite values, enums out of range,
+//! RenderEpisodes of a few steps at small sizes (now and then a whole episode, or `max_steps` and
+//! `width` at and past their limits), and raw bodies (random bytes, truncated or retyped encodings,
+//! crafted wire errors, one body past the 4 MiB message limit). Every request is sent as bytes
+//! (`RawCodec`), so typed requests and malformed ones go through one path, and a raw body that
+//! decodes is judged by the rules of the message it decodes to.
 //!
-//! The oracle is a model of the documented rules (the proto, docs/API.md), not of the code:
-//! for each request it lists what may come back, OK or the codes and, for INVALID_ARGUMENT,
-//! the field paths that are actually wrong, so "the message names the field" is checked as
-//! "the message starts with the path of a field that is wrong". Where the docs leave an
-//! outcome open the model allows each reading. On every reply it also checks: never INTERNAL,
-//! UNKNOWN, UNIMPLEMENTED or UNAVAILABLE; every non-OK reply within 100 ms (300 ms for a body
-//! past the 4 MiB limit, whose upload is counted); messages at most 2048 bytes, quoting at
-//! most 200 characters of any value sent; well-formed OK replies (listing order and filters,
-//! stream sequence numbers, finite actions, the spec as submitted), and that a job fails only
-//! by diverging. Every accepted job is stopped by the worker that started it a few requests
-//! later, and StopJob must return it ended within its bound: 3 s,
-//! plus the time to write a checkpoint of the job's estimated size, plus one large gradient
-//! step for a job the model cannot call small. One job in three is paused by its worker before
-//! (at once, or after it ran), and two of those are resumed before the stop: PauseJob must
-//! return the job PAUSED (at its checkpoint's step) or ended within the same bound, the job
-//! must hold still until the resume (PAUSED, steps and checkpoint unchanged), ResumeJob must
-//! queue it again, and a stop of a PAUSED job ends it "while paused"; the same rules judge
-//! every PauseJob, ResumeJob and StopJob the fuzzer sends to any job, except where another
-//! state change of that job was under way meanwhile and may have undone the effect. At the
-//! end no job may be PENDING, RUNNING or PAUSED, and the server must still be alive and
+//! The oracle is a model of the documented rules (the proto, docs/API.md), not of the code: for
+//! each request it lists what may come back, OK or the codes and, for INVALID_ARGUMENT, the field
+//! paths that are actually wrong, so "the message names the field" is checked as "the message
+//! starts with the path of a field that is wrong". Where the docs leave an outcome open the model
+//! allows each reading. On every reply it also checks: never INTERNAL, UNKNOWN, UNIMPLEMENTED or
+//! UNAVAILABLE; every non-OK reply within 100 ms (300 ms for a body past the 4 MiB limit, whose
+//! upload is counted); messages at most 2048 bytes, quoting at most 200 characters of any value
+//! sent; well-formed OK replies (listing order and filters, stream sequence numbers, finite
+//! actions, the spec as submitted, a rendered episode's frames or GIF, rewards and actions matching
+//! its steps and its return their sum), and that a job fails only by diverging. A GIF's height
+//! follows its width by the view's aspect, so the model builds each job's environment here to know
+//! it. Every accepted job is stopped by the worker that started it a few requests later, and
+//! StopJob must return it ended within its bound: 3 s, plus the time to write a checkpoint of the
+//! job's estimated size, plus one large gradient step for a job the model cannot call small. One
+//! job in three is paused by its worker before (at once, or after it ran), and two of those are
+//! resumed before the stop: PauseJob must return the job PAUSED (at its checkpoint's step) or ended
+//! within the same bound, the job must hold still until the resume (PAUSED, steps and checkpoint
+//! unchanged), ResumeJob must queue it again, and a stop of a PAUSED job ends it "while paused";
+//! the same rules judge every PauseJob, ResumeJob and StopJob the fuzzer sends to any job, except
+//! where another state change of that job was under way meanwhile and may have undone the effect.
+//! At the end no job may be PENDING, RUNNING or PAUSED, and the server must still be alive and
 //! answer.
 //!
 //! A defect the suite finds is fixed in the server, not tolerated here: the eight it found
@@ -127,6 +129,14 @@ const SMALL_FLOPS: f64 = 1e9;
 const LAST_STATE: i32 = pb::JobState::Paused as i32;
 /// Whole numbers past this are sent as doubles, not integers (2^53).
 const EXACT_INTEGERS: f64 = 9_007_199_254_740_992.0;
+/// RenderEpisode: the most steps of one episode, a GIF's width and height in pixels (the
+/// default width), and its most pixels, width x height x images (docs/API.md).
+const MAX_RENDER_STEPS: u32 = 10_000;
+const GIF_SIDES: (u32, u32) = (16, 800);
+const GIF_DEFAULT_WIDTH: u32 = 400;
+const MAX_GIF_PIXELS: f64 = 300e6;
+/// RenderEpisodes a server runs at once; one more may be RESOURCE_EXHAUSTED.
+const MAX_RENDERS: u64 = 4;
 
 #[test]
 fn api_fuzz() {
@@ -156,13 +166,14 @@ enum Rpc {
     StreamMetrics,
     Act,
     ExportPolicy,
+    RenderEpisode,
     ListEnvironments,
     ListAlgorithms,
     Health,
 }
 
 impl Rpc {
-    const ALL: [Rpc; 14] = [
+    const ALL: [Rpc; 15] = [
         Rpc::StartJob,
         Rpc::GetJob,
         Rpc::ListJobs,
@@ -174,6 +185,7 @@ impl Rpc {
         Rpc::StreamMetrics,
         Rpc::Act,
         Rpc::ExportPolicy,
+        Rpc::RenderEpisode,
         Rpc::ListEnvironments,
         Rpc::ListAlgorithms,
         Rpc::Health,
@@ -192,6 +204,7 @@ impl Rpc {
             Rpc::StreamMetrics => "/dojo.v1.DojoService/StreamMetrics",
             Rpc::Act => "/dojo.v1.DojoService/Act",
             Rpc::ExportPolicy => "/dojo.v1.DojoService/ExportPolicy",
+            Rpc::RenderEpisode => "/dojo.v1.DojoService/RenderEpisode",
             Rpc::ListEnvironments => "/dojo.v1.DojoService/ListEnvironments",
             Rpc::ListAlgorithms => "/dojo.v1.DojoService/ListAlgorithms",
             Rpc::Health => "/grpc.health.v1.Health/Check",
@@ -212,6 +225,7 @@ impl Rpc {
             Rpc::StreamMetrics => "dojo.v1.StreamMetricsRequest",
             Rpc::Act => "dojo.v1.ActRequest",
             Rpc::ExportPolicy => "dojo.v1.ExportPolicyRequest",
+            Rpc::RenderEpisode => "dojo.v1.RenderEpisodeRequest",
             Rpc::ListEnvironments => "dojo.v1.ListEnvironmentsRequest",
             Rpc::ListAlgorithms => "dojo.v1.ListAlgorithmsRequest",
             Rpc::Health => "grpc.health.v1.HealthCheckRequest",
@@ -237,6 +251,7 @@ enum Call {
     Stream(pb::StreamMetricsRequest),
     Act(pb::ActRequest),
     Export(pb::ExportPolicyRequest),
+    Render(pb::RenderEpisodeRequest),
     ListEnvironments,
     ListAlgorithms,
     /// Health/Check of a service name.
@@ -267,6 +282,7 @@ impl Call {
             Call::Stream(_) => Rpc::StreamMetrics,
             Call::Act(_) => Rpc::Act,
             Call::Export(_) => Rpc::ExportPolicy,
+            Call::Render(_) => Rpc::RenderEpisode,
             Call::ListEnvironments => Rpc::ListEnvironments,
             Call::ListAlgorithms => Rpc::ListAlgorithms,
             Call::Health(_) => Rpc::Health,
@@ -287,6 +303,7 @@ impl Call {
             Call::Stream(r) => r.encode_to_vec(),
             Call::Act(r) => r.encode_to_vec(),
             Call::Export(r) => r.encode_to_vec(),
+            Call::Render(r) => r.encode_to_vec(),
             Call::ListEnvironments | Call::ListAlgorithms => Vec::new(),
             Call::Health(service) => HealthCheckRequest {
                 service: service.clone(),
@@ -397,6 +414,7 @@ fn decode(rpc: Rpc, body: &[u8]) -> Result<Call, prost::DecodeError> {
         Rpc::StreamMetrics => Call::Stream(pb::StreamMetricsRequest::decode(body)?),
         Rpc::Act => Call::Act(pb::ActRequest::decode(body)?),
         Rpc::ExportPolicy => Call::Export(pb::ExportPolicyRequest::decode(body)?),
+        Rpc::RenderEpisode => Call::Render(pb::RenderEpisodeRequest::decode(body)?),
         Rpc::ListEnvironments => {
             pb::ListEnvironmentsRequest::decode(body)?;
             Call::ListEnvironments
@@ -1692,6 +1710,27 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
     });
     let checkpoints =
         job_id().prop_map(|job_id| Call::Checkpoints(pb::ListCheckpointsRequest { job_id }));
+    let render = (
+        job_id(),
+        policy_choice(),
+        any::<bool>(),
+        any::<u64>(),
+        format(),
+        render_size(),
+    )
+        .prop_map(
+            |(job_id, policy, random_policy, seed, format, (max_steps, width))| {
+                Call::Render(pb::RenderEpisodeRequest {
+                    job_id,
+                    policy,
+                    random_policy,
+                    seed,
+                    format,
+                    max_steps,
+                    width,
+                })
+            },
+        );
     let listing = prop_oneof![
         Just(Call::ListEnvironments),
         Just(Call::ListAlgorithms),
@@ -1715,8 +1754,27 @@ fn typed_call(cat: &Catalog) -> BoxedStrategy<Call> {
         5 => stream,
         10 => act,
         4 => export,
+        4 => render,
         4 => checkpoints,
         3 => listing,
+    ]
+    .boxed()
+}
+
+/// RenderEpisode's `max_steps` and `width`: mostly a few steps at a small width, so that an
+/// accepted render (whose GIF costs about 8 ns a pixel) stays cheap; now and then a whole
+/// episode (0: the time limit), the 10,000-step cap and past it, or a width at or past the
+/// edges (widths only matter with a GIF; any other nonzero one is refused).
+fn render_size() -> BoxedStrategy<(u32, u32)> {
+    let small_width = prop_oneof![3 => Just(0u32), 4 => 16u32..=64];
+    let edge_width = select(vec![1u32, 15, 16, 17, 799, 800, 801, u32::MAX]);
+    prop_oneof![
+        12 => (1u32..=20, small_width),
+        2 => (prop_oneof![Just(0u32), 21u32..=300], 16u32..=40),
+        1 => (select(vec![10_000u32, 10_001, 100_000, u32::MAX]), 16u32..=24),
+        2 => (0u32..=10, edge_width),
+        // The default size of a whole episode: up to 400x400 pixels for 201 images.
+        1 => prop_oneof![30 => Just((1u32, 0u32)), 1 => Just((0u32, 0u32))],
     ]
     .boxed()
 }
@@ -2358,6 +2416,66 @@ struct JobInfo {
     request: String,
     /// Its spec as stored, for a fork of it.
     spec: Option<pb::JobSpec>,
+    /// Its environment's picture and time limit, for the size of a GIF of an episode.
+    view: Option<EnvView>,
+}
+
+/// What a GIF of a job's episode depends on: the environment's view (the height follows
+/// from the width by its aspect) and its time limit (steps of a `max_steps` 0 episode).
+#[derive(Clone, Copy, Debug)]
+struct EnvView {
+    /// Width over height of the view rectangle.
+    aspect: f64,
+    /// Steps at most of one episode (u32::MAX without a limit).
+    limit: u32,
+}
+
+/// The view of the environment `spec` trains in, from a copy of it built here.
+fn env_view(spec: &pb::JobSpec) -> Option<EnvView> {
+    use dojo_envs::ParamValue;
+    let mut params = dojo_envs::Params::new();
+    for (k, v) in &spec.env_params {
+        let value = match &v.kind {
+            Some(Kind::NumberValue(x)) => ParamValue::Number(*x),
+            Some(Kind::BoolValue(b)) => ParamValue::Bool(*b),
+            Some(Kind::StringValue(s)) => ParamValue::Text(s.clone()),
+            _ => return None,
+        };
+        params.insert(k.clone(), value);
+    }
+    let mut env = dojo_envs::make(&spec.env_id, &params).ok()?;
+    env.reset(Some(0), &dojo_envs::ResetOptions::default())
+        .ok()?;
+    Some(EnvView {
+        aspect: f64::from(env.frame().view.aspect()),
+        limit: env.spec().max_episode_steps.unwrap_or(u32::MAX),
+    })
+}
+
+/// What a GIF request of `view`'s environment at `width` (0: the default) for `max_steps`
+/// (0: the time limit) gets: (always refused naming `width`, may be refused naming it). The
+/// height, the width over the view's aspect, must be within the sides too; both readings are
+/// allowed at a rounding edge. A GIF of more pixels than the limit is refused, and whether it
+/// is depends on when the episode ends, so only its largest size is judged.
+fn gif_size(view: EnvView, width: u32, max_steps: u32) -> (bool, bool) {
+    let (lo, hi) = GIF_SIDES;
+    let w = f64::from(if width == 0 { GIF_DEFAULT_WIDTH } else { width });
+    let h = w / view.aspect;
+    let heights = [(h * (1.0 - 1e-5)).round(), (h * (1.0 + 1e-5)).round()];
+    let outside = |h: f64| !(f64::from(lo)..=f64::from(hi)).contains(&h);
+    if heights.iter().all(|&h| outside(h)) {
+        return (true, true);
+    }
+    let steps = match max_steps {
+        0 => MAX_RENDER_STEPS,
+        m => m,
+    }
+    .min(view.limit);
+    let most = w * heights[1] * (f64::from(steps) + 1.0);
+    (
+        false,
+        heights.iter().any(|&h| outside(h)) || most > MAX_GIF_PIXELS,
+    )
 }
 
 /// A job as its owner's PauseJob left it.
@@ -2405,6 +2523,12 @@ struct Stats {
     stops_of_paused: u64,
     /// ExportPolicy replies past 4 MiB (wide actors; see docs/API.md).
     oversized_exports: u64,
+    /// RenderEpisode replies past 4 MiB (long episodes' frames; see docs/API.md).
+    oversized_renders: u64,
+    /// OK RenderEpisodes: with frames, with a GIF, played by a random policy.
+    renders_frames: u64,
+    renders_gif: u64,
+    renders_random: u64,
     /// The job whose owner stop took longest.
     slowest_stop_job: String,
     raw_decoding: u64,
@@ -2425,6 +2549,8 @@ struct Ctx {
     grpc: [Grpc<Channel>; 2],
     created_max: AtomicU64,
     starts_in_flight: AtomicU64,
+    /// RenderEpisodes sent and not yet answered.
+    renders_in_flight: AtomicU64,
     jobs: Mutex<BTreeMap<u64, JobInfo>>,
     /// State changes (pause, resume, stop) asked of each job by id: sent, answered.
     changes: Mutex<HashMap<u64, (u64, u64)>>,
@@ -2491,6 +2617,7 @@ fn long_strings(call: &Call) -> Vec<String> {
         Call::Stream(r) => out.push(r.job_id.clone()),
         Call::Act(r) => out.push(r.job_id.clone()),
         Call::Export(r) => out.push(r.job_id.clone()),
+        Call::Render(r) => out.push(r.job_id.clone()),
         Call::List(r) => {
             out.push(r.page_token.clone());
             r.labels
@@ -2625,6 +2752,7 @@ impl Ctx {
             paused: None,
             request: cut(&format!("{call:?}"), 3000),
             spec: job.spec.clone(),
+            view: job.spec.as_ref().and_then(env_view),
         };
         lock(&self.jobs).entry(n).or_insert(info);
         self.created_max.fetch_max(n, Ordering::SeqCst);
@@ -2672,7 +2800,20 @@ impl Ctx {
             LIVE_STREAM_READ
         };
         let body_len = body.len();
+        // A render's slot is freed before its reply reaches the client, so renders in flight
+        // here, at the send or at the reply, are at least those the server holds.
+        let is_render = rpc == Rpc::RenderEpisode;
+        let renders_sent = if is_render {
+            self.renders_in_flight.fetch_add(1, Ordering::SeqCst) + 1
+        } else {
+            0
+        };
         let outcome = send(&self.grpc[w % 2], rpc, body, stream_read).await;
+        let renders = if is_render {
+            renders_sent.max(self.renders_in_flight.fetch_sub(1, Ordering::SeqCst))
+        } else {
+            0
+        };
         let alone = ticket.as_ref().is_some_and(|t| self.change_answered(t));
         let facts = match &view {
             Ok(Call::Start { request, .. }) => Some(self.cat.start_facts(request)),
@@ -2713,7 +2854,12 @@ impl Ctx {
                 }
                 a
             }
-            Ok(view) => self.allowed(body_len, view, facts.as_ref(), before.as_ref(), lo, hi),
+            Ok(view) => {
+                let mut a = self.allowed(body_len, view, facts.as_ref(), before.as_ref(), lo, hi);
+                // Past the server's renders at once, any render may be refused for it.
+                a.exhausted |= renders > MAX_RENDERS;
+                a
+            }
         };
 
         // Properties of every reply.
@@ -2942,6 +3088,55 @@ impl Ctx {
                     a.precondition = !before.is_some_and(|j| j.has_policy);
                 }
             }
+            Call::Render(r) => {
+                let e = id_rules(&mut a, &r.job_id);
+                if r.random_policy {
+                    // The policy is "ignored with random_policy": refusing one out of range
+                    // is a reading of that too.
+                    if !(0..=2).contains(&r.policy) {
+                        a.invalid("policy");
+                    }
+                } else {
+                    policy_rules(&mut a, r.policy);
+                }
+                let (lo, hi) = GIF_SIDES;
+                let gif = r.format == pb::RenderFormat::Gif as i32;
+                let mut wrong = Vec::new();
+                if !(0..=2).contains(&r.format) {
+                    wrong.push("format");
+                } else if !gif && r.width != 0 {
+                    wrong.push("width");
+                } else if gif && r.width != 0 && !(lo..=hi).contains(&r.width) {
+                    wrong.push("width");
+                }
+                if r.max_steps > MAX_RENDER_STEPS {
+                    wrong.push("max_steps");
+                }
+                for path in &wrong {
+                    a.invalid(*path);
+                    a.ok = false;
+                }
+                if gif && wrong.is_empty() && e != Exists::No {
+                    // The code names `width` for a GIF past its pixels; the docs name "the
+                    // field", which may be `max_steps` too.
+                    match before.and_then(|j| j.view) {
+                        Some(view) => {
+                            let (always, maybe) = gif_size(view, r.width, r.max_steps);
+                            if maybe {
+                                a.invalid("width");
+                                a.invalid("max_steps");
+                            }
+                            if always {
+                                a.ok = false;
+                            }
+                        }
+                        None => {
+                            a.invalid("width");
+                            a.invalid("max_steps");
+                        }
+                    }
+                }
+            }
             Call::List(r) => {
                 a.ok = true;
                 if !(0..=LAST_STATE).contains(&r.state) {
@@ -2993,8 +3188,11 @@ impl Ctx {
             // ExportPolicy of an accepted job with wide layers (16.9 MB for an actor of
             // [2048, 2048]) is past the 4 MiB that gRPC clients accept by default; docs/API.md
             // says to raise the client's limit for such policies. Every other reply fits.
+            // So are the frames of a long episode of a detailed picture (docs/API.md).
             if matches!(view, Call::Export(_)) {
                 lock(&self.stats).oversized_exports += 1;
+            } else if matches!(view, Call::Render(_)) {
+                lock(&self.stats).oversized_renders += 1;
             } else {
                 return Err(format!(
                     "a reply of {} bytes, past the 4 MiB gRPC clients accept by default",
@@ -3147,6 +3345,24 @@ impl Ctx {
                 if let IdForm::Canonical(n) = id_form(&r.job_id) {
                     self.mark(n, |j| j.has_policy = true);
                 }
+            }
+            Call::Render(r) => {
+                let reply = pb::RenderEpisodeResponse::decode(unary(got)?.as_slice())
+                    .map_err(|e| format!("reply does not decode: {e}"))?;
+                let env = before
+                    .and_then(|j| j.env.as_deref())
+                    .and_then(|id| self.cat.env(id));
+                check_render(r, &reply, env, before.and_then(|j| j.view))?;
+                if !r.random_policy && before.is_some_and(|j| j.has_policy) && reply.random_policy {
+                    return Err("a random policy acted for a job that serves one".into());
+                }
+                let mut s = lock(&self.stats);
+                if reply.gif.is_empty() {
+                    s.renders_frames += 1;
+                } else {
+                    s.renders_gif += 1;
+                }
+                s.renders_random += u64::from(reply.random_policy);
             }
             Call::Checkpoints(_) => {
                 let reply = pb::ListCheckpointsResponse::decode(unary(got)?.as_slice())
@@ -3532,6 +3748,7 @@ fn target_id(call: &Call) -> Option<u64> {
         Call::Stream(r) => &r.job_id,
         Call::Act(r) => &r.job_id,
         Call::Export(r) => &r.job_id,
+        Call::Render(r) => &r.job_id,
         Call::Checkpoints(r) => &r.job_id,
         _ => return None,
     };
@@ -3594,6 +3811,89 @@ fn stop_bound(memory_bytes: u64, facts: Option<&StartFacts>) -> Duration {
         bound += BIG_STEP;
     }
     bound
+}
+
+/// An OK RenderEpisode reply well formed for its request `r`: as many frames (or a GIF's
+/// images) as states, rewards and actions as steps, the return their sum, the steps within
+/// `max_steps`, the 10,000 cap and the time limit, the episode ended one way or the other, a
+/// random policy at training step 0, of the job's environment (`env`, `view`, when known).
+fn check_render(
+    r: &pb::RenderEpisodeRequest,
+    reply: &pb::RenderEpisodeResponse,
+    env: Option<&EnvInfo>,
+    view: Option<EnvView>,
+) -> Result<(), String> {
+    let steps = reply.steps as usize;
+    let shape = format!(
+        "{} steps, {} frames, {} GIF bytes, {} rewards, {} actions of {}",
+        reply.steps,
+        reply.frames.len(),
+        reply.gif.len(),
+        reply.rewards.len(),
+        reply.actions.len(),
+        reply.action_dim
+    );
+    if r.format == pb::RenderFormat::Gif as i32 {
+        if !reply.frames.is_empty() || !reply.gif.starts_with(b"GIF89a") {
+            return Err(format!(
+                "a GIF render without a GIF, or with frames: {shape}"
+            ));
+        }
+    } else if reply.frames.len() != steps + 1 || !reply.gif.is_empty() {
+        return Err(format!(
+            "frames are not steps + 1, or come with a GIF: {shape}"
+        ));
+    }
+    if reply.rewards.len() != steps || reply.actions.len() != steps * reply.action_dim as usize {
+        return Err(format!(
+            "rewards or actions do not match the steps: {shape}"
+        ));
+    }
+    let most = match r.max_steps {
+        0 => MAX_RENDER_STEPS,
+        m => m,
+    }
+    .min(view.map_or(u32::MAX, |v| v.limit));
+    if reply.steps > most {
+        return Err(format!(
+            "{} steps, more than {most} (max_steps {})",
+            reply.steps, r.max_steps
+        ));
+    }
+    if !reply.terminated && !reply.truncated {
+        return Err(format!(
+            "an episode neither terminated nor truncated: {shape}"
+        ));
+    }
+    let sum: f64 = reply.rewards.iter().sum();
+    let scale: f64 = reply.rewards.iter().map(|x| x.abs()).sum::<f64>().max(1.0);
+    if !sum.is_finite() || (reply.episode_return - sum).abs() > 1e-9 * scale {
+        return Err(format!(
+            "episode_return {} is not the sum of the rewards, {sum}",
+            reply.episode_return
+        ));
+    }
+    if reply.actions.iter().any(|x| !x.is_finite()) {
+        return Err("a non-finite action".into());
+    }
+    if r.random_policy && !reply.random_policy {
+        return Err("a random policy was asked for, and another acted".into());
+    }
+    if reply.random_policy && reply.policy_step != 0 {
+        return Err(format!(
+            "a random policy at training step {}",
+            reply.policy_step
+        ));
+    }
+    if let Some(env) = env
+        && (reply.env_id != env.id || reply.action_dim as usize != env.act)
+    {
+        return Err(format!(
+            "the episode of {} with actions of {}; the job's environment is {} with {}",
+            reply.env_id, reply.action_dim, env.id, env.act
+        ));
+    }
+    Ok(())
 }
 
 /// On a healthy disk a job fails only by diverging: a job the server accepted that fails on
@@ -3977,6 +4277,7 @@ fn fuzz(requests: u32) {
         grpc,
         created_max: AtomicU64::new(0),
         starts_in_flight: AtomicU64::new(0),
+        renders_in_flight: AtomicU64::new(0),
         jobs: Mutex::new(BTreeMap::new()),
         changes: Mutex::new(HashMap::new()),
         keys: Mutex::new(HashMap::new()),
@@ -4059,6 +4360,8 @@ fn fuzz(requests: u32) {
             s.checkpoints_listed,
             requests / 500,
         ),
+        ("renders with frames", s.renders_frames, requests / 1000),
+        ("renders with a GIF", s.renders_gif, requests / 1000),
     ] {
         assert!(n >= u64::from(least), "only {n} {what}");
     }
@@ -4200,6 +4503,11 @@ fn report(ctx: &Ctx, seed: u64, requests: u32, fuzzed: Duration, total: Duration
         "slowest owner stop {} ms, of {}",
         s.slowest_stop.as_millis(),
         s.slowest_stop_job
+    );
+    let _ = writeln!(
+        out,
+        "renders answered OK: frames {}, GIF {}, by a random policy {}; replies past 4 MiB {}",
+        s.renders_frames, s.renders_gif, s.renders_random, s.oversized_renders
     );
     let codes: BTreeSet<&String> = s.codes.keys().map(|(_, c)| c).collect();
     let _ = write!(out, "{:<17}", "rpc");
