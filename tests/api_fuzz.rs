@@ -3104,9 +3104,8 @@ impl Ctx {
                 let mut wrong = Vec::new();
                 if !(0..=2).contains(&r.format) {
                     wrong.push("format");
-                } else if !gif && r.width != 0 {
-                    wrong.push("width");
-                } else if gif && r.width != 0 && !(lo..=hi).contains(&r.width) {
+                } else if r.width != 0 && (!gif || !(lo..=hi).contains(&r.width)) {
+                    // A width is for GIFs only, and then 16 to 800.
                     wrong.push("width");
                 }
                 if r.max_steps > MAX_RENDER_STEPS {
