@@ -138,6 +138,9 @@ def test_start_watch_compare_pause_and_stop(
     else:
         assert "no preset" in preset_text
     assert '"gamma"' in browser.find_element(By.ID, "defaults").get_attribute("textContent")
+    # The environment's parameters are listed from ListEnvironments, with ranges and defaults.
+    env_help = browser.find_element(By.ID, "env-params-help").text
+    assert "g: " in env_help and "(default 10)" in env_help, env_help
 
     def fill(field: str, value: str) -> None:
         element = browser.find_element(By.ID, field)
@@ -149,6 +152,9 @@ def test_start_watch_compare_pause_and_stop(
     fill("seed", "7")
     fill("name", "dash-sac")
     fill("labels", "via=dashboard, team=rl")
+    fill("env-params", '{"g": 9.81}')
+    fill("eval-every", "1000")
+    fill("eval-episodes", "2")
     browser.find_element(By.ID, "start").click()
 
     def started() -> str | None:
@@ -162,6 +168,8 @@ def test_start_watch_compare_pause_and_stop(
     assert (spec.algo, spec.env, spec.total_steps, spec.seed) == ("sac", "Pendulum-v1", 500000, 7)
     assert spec.hyperparams["net_arch"] == [32, 32]
     assert spec.labels == {"via": "dashboard", "team": "rl"}
+    assert spec.env_params == {"g": 9.81}
+    assert (spec.eval_every_steps, spec.eval_episodes) == (1000, 2)
     assert cell(browser, job_id, ".labels") == "team=rl, via=dashboard"  # sorted by key
 
     # Progress advances while the table refreshes.

@@ -31,6 +31,8 @@ let jobs = [];
 const curves = new Map();
 /** Algorithms of ListAlgorithms, by name. */
 let algorithms = new Map();
+/** Environments of ListEnvironments, by id. */
+let environments = new Map();
 
 /** A failed call: the gRPC status code and message (from grpc-status / grpc-message). */
 class RpcError extends Error {
@@ -609,7 +611,8 @@ async function loadChoices() {
       }));
       if (names.includes(keep)) select.value = keep;
     };
-    fill($("env"), envs.environments.map((e) => e.id));
+    environments = new Map(envs.environments.map((e) => [e.id, e]));
+    fill($("env"), [...environments.keys()]);
     algorithms = new Map(algos.algorithms.map((a) => [a.name, a]));
     fill($("algo"), [...algorithms.keys()]);
     showPreset();
@@ -623,6 +626,7 @@ async function loadChoices() {
 /** Shows the chosen algorithm's defaults and its preset for the chosen environment, and
  * puts the preset in the hyperparameter box to edit. */
 function showPreset() {
+  showEnvParams();
   const algo = algorithms.get($("algo").value);
   if (!algo) return;
   $("defaults").textContent = JSON.stringify(fromStruct(algo.defaults), null, 1);
@@ -632,6 +636,28 @@ function showPreset() {
     ? `Preset of ${algo.name} for ${preset.envId}: ${JSON.stringify(values)}`
     : `${algo.name} has no preset for ${$("env").value}: its defaults apply.`;
   $("hyperparams").value = JSON.stringify(values, null, 1);
+}
+
+/** Lists the chosen environment's parameters with what each allows and its default. */
+function showEnvParams() {
+  const env = environments.get($("env").value);
+  const help = $("env-params-help");
+  help.replaceChildren();
+  for (const p of env?.parameters || []) {
+    const kind = p[p.kind] || {};
+    const fallback = kind.default ?? "";
+    help.append(el("li", `${p.name}: ${p.doc}; ${p.allowed} (default ${fallback})`));
+  }
+  if (!help.children.length) help.append(el("li", "This environment has no parameters."));
+}
+
+/** Parses a JSON object from a form field, naming the field when it is not one. */
+function jsonObject(field, what) {
+  const value = JSON.parse($(field).value || "{}");
+  if (typeof value !== "object" || value === null || Array.isArray(value)) {
+    throw new Error(`the ${what} must be a JSON object`);
+  }
+  return value;
 }
 
 /** Parses "a=1, b=2" into labels. */
@@ -650,10 +676,8 @@ async function startJob(event) {
   event.preventDefault();
   let spec;
   try {
-    const hyperparams = JSON.parse($("hyperparams").value || "{}");
-    if (typeof hyperparams !== "object" || hyperparams === null || Array.isArray(hyperparams)) {
-      throw new Error("the hyperparameters must be a JSON object");
-    }
+    const hyperparams = jsonObject("hyperparams", "hyperparameters");
+    const envParams = jsonObject("env-params", "environment parameters");
     spec = {
       name: $("name").value.trim(),
       envId: $("env").value,
@@ -661,6 +685,9 @@ async function startJob(event) {
       totalSteps: Number($("total-steps").value),
       seed: Number($("seed").value),
       hyperparams: toValueMap(hyperparams),
+      envParams: toValueMap(envParams),
+      evalEverySteps: Number($("eval-every").value),
+      evalEpisodes: Number($("eval-episodes").value),
       labels: parseLabels($("labels").value),
     };
   } catch (e) {
