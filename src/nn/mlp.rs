@@ -275,9 +275,10 @@ impl Mlp {
     ///
     /// For bf16 on a machine without usable AMX-BF16; the network is then unchanged.
     pub fn set_precision(&mut self, precision: Precision) -> Result<(), AmxUnavailable> {
-        self.bf16 = match precision.resolve()? {
+        self.bf16 = match precision {
+            Precision::F32 => None,
             Precision::Bf16 => Some(detect()?),
-            Precision::F32 | Precision::Auto => None,
+            Precision::Auto => detect().ok(),
         };
         self.rebuild_packs();
         Ok(())
