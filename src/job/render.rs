@@ -6,9 +6,9 @@
 //! a burst of calls cannot take every core and the memory of thousands of frames from the jobs.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rand::{RngExt, SeedableRng};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use dojo_envs::{Frame, ResetOptions};
 
@@ -23,50 +23,38 @@ pub const MAX_RENDER_STEPS: u32 = 10_000;
 /// machine's class keeps the jobs' runners in front.
 pub const MAX_RENDERS: usize = 4;
 
-/// A counter of renders in progress with a ceiling.
+/// The renders in progress, at most a ceiling of them.
 #[derive(Debug)]
 pub(crate) struct RenderSlots {
-    in_use: Arc<AtomicUsize>,
+    permits: Arc<Semaphore>,
     max: usize,
 }
 
 /// One render's place among [`RenderSlots`]; freed when dropped.
 #[derive(Debug)]
 pub struct RenderSlot {
-    in_use: Arc<AtomicUsize>,
+    _permit: OwnedSemaphorePermit,
 }
 
 impl RenderSlots {
     /// Room for `max` renders at once.
     pub(crate) fn new(max: usize) -> Self {
         Self {
-            in_use: Arc::new(AtomicUsize::new(0)),
+            permits: Arc::new(Semaphore::new(max)),
             max,
         }
     }
 
     /// A slot, or RESOURCE_EXHAUSTED when `max` are taken.
     pub(crate) fn acquire(&self) -> Result<RenderSlot, JobError> {
-        let max = self.max;
-        self.in_use
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
-                (n < max).then_some(n + 1)
-            })
-            .map_err(|_| {
-                JobError::ResourceExhausted(format!(
-                    "{max} episodes are being rendered, the most this server renders at once; \
-                     try again when one has finished"
-                ))
-            })?;
-        Ok(RenderSlot {
-            in_use: Arc::clone(&self.in_use),
-        })
-    }
-}
-
-impl Drop for RenderSlot {
-    fn drop(&mut self) {
-        self.in_use.fetch_sub(1, Ordering::AcqRel);
+        let permit = Arc::clone(&self.permits).try_acquire_owned().map_err(|_| {
+            JobError::ResourceExhausted(format!(
+                "{} episodes are being rendered, the most this server renders at once; try \
+                 again when one has finished",
+                self.max
+            ))
+        })?;
+        Ok(RenderSlot { _permit: permit })
     }
 }
 
@@ -248,6 +236,6 @@ mod tests {
         drop(a);
         let c = slots.acquire().expect("a freed slot");
         drop((b, c));
-        assert_eq!(slots.in_use.load(Ordering::Acquire), 0);
+        assert_eq!(slots.permits.available_permits(), 2);
     }
 }
