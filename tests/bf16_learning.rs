@@ -6,10 +6,11 @@
 //! log says by name what did not run; the f32 tests (`learning.rs`, `ppo_learning.rs`) and the
 //! portable products (`nn::amx`'s reference tests) run everywhere.
 
-use dojo::algo::{self, Algo, HyperParams, LearnerSpec, VecSink};
+use dojo::algo::{self, Algo, HyperParams, LearnerSpec};
 use dojo::checkpoint::Checkpoint;
 use dojo::nn::detect_amx;
 use dojo_envs::Params;
+use learning_common::train;
 use serde_json::{Value, json};
 
 mod learning_common;
@@ -49,17 +50,6 @@ fn pendulum(algo: Algo, steps: u64, seed: u64) -> LearnerSpec {
         ("learning_starts", json!(1000)),
     ];
     spec(algo, "Pendulum-v1", steps, seed, &small)
-}
-
-/// Trains to the spec's budget; the learner and the episodes it reported.
-fn train(spec: LearnerSpec) -> (Box<dyn algo::Learner>, VecSink) {
-    let steps = spec.total_steps;
-    let mut learner = algo::build(spec).expect("build");
-    let mut sink = VecSink::default();
-    while learner.total_steps() < steps {
-        learner.step(&mut sink).expect("step");
-    }
-    (learner, sink)
 }
 
 /// The evaluation mean after training `spec` (10 episodes, seed 99, as the f32 tests).

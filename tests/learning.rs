@@ -35,12 +35,7 @@ fn small(algo: Algo, steps: u64, seed: u64, extra: &[(&str, serde_json::Value)])
 }
 
 fn train(spec: LearnerSpec) -> (f64, VecSink) {
-    let steps = spec.total_steps;
-    let mut learner = algo::build(spec).expect("build");
-    let mut sink = VecSink::default();
-    while learner.total_steps() < steps {
-        learner.step(&mut sink).expect("step");
-    }
+    let (learner, sink) = learning_common::train(spec);
     let eval = learner.evaluate(10, 99).expect("evaluate");
     (eval.mean_return, sink)
 }
@@ -315,11 +310,7 @@ fn fetch(steps: u64, seed: u64, extra: &[(&str, serde_json::Value)]) -> LearnerS
 }
 
 fn success_rate(spec: LearnerSpec) -> f64 {
-    let steps = spec.total_steps;
-    let mut learner = algo::build(spec).expect("build");
-    while learner.total_steps() < steps {
-        learner.step(&mut VecSink::default()).expect("step");
-    }
+    let (learner, _) = learning_common::train(spec);
     learner
         .evaluate(20, 7)
         .expect("evaluate")

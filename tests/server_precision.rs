@@ -22,13 +22,8 @@ fn spec(precision: &str, steps: u64) -> pb::JobSpec {
 
 /// The job's resolved `precision`.
 fn precision(job: &pb::Job) -> String {
-    match job
-        .resolved_hyperparams
-        .as_ref()
-        .and_then(|s| s.fields.get("precision"))
-        .and_then(|v| v.kind.clone())
-    {
-        Some(Kind::StringValue(p)) => p,
+    match resolved(job, "precision") {
+        Kind::StringValue(p) => p,
         other => panic!("precision of {}: {other:?}", job.job_id),
     }
 }

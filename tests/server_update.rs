@@ -35,15 +35,6 @@ fn set(id: &str, hyperparams: &[(&str, prost_types::Value)]) -> pb::UpdateJobReq
     }
 }
 
-/// A resolved hyperparameter of `job`.
-fn resolved(job: &pb::Job, name: &str) -> Kind {
-    job.resolved_hyperparams
-        .as_ref()
-        .and_then(|s| s.fields.get(name))
-        .and_then(|v| v.kind.clone())
-        .unwrap_or_else(|| panic!("{name} in {job:?}"))
-}
-
 fn updates(events: &[pb::MetricEvent]) -> Vec<pb::UpdateEvent> {
     events
         .iter()

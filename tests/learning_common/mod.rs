@@ -1,8 +1,19 @@
-//! The exact-resume check shared by the off-policy and PPO learning tests.
+//! The exact-resume check and the training loop shared by the learning tests.
 #![allow(dead_code)] // each test binary uses part of it
 
-use dojo::algo::{self, LearnerSpec, VecSink};
+use dojo::algo::{self, Learner, LearnerSpec, VecSink};
 use dojo::checkpoint::Checkpoint;
+
+/// Trains a fresh learner of `spec` to its budget; the learner and the episodes it reported.
+pub fn train(spec: LearnerSpec) -> (Box<dyn Learner>, VecSink) {
+    let steps = spec.total_steps;
+    let mut learner = algo::build(spec).expect("build");
+    let mut sink = VecSink::default();
+    while learner.total_steps() < steps {
+        learner.step(&mut sink).expect("step");
+    }
+    (learner, sink)
+}
 
 /// Trains `spec` until `n` steps, saves, restores and trains until `n + m`; asserts that every
 /// tensor and every piece of state equals a run of `n + m` steps straight through, and that the

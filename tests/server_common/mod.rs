@@ -178,6 +178,15 @@ pub async fn try_stream_all(
     Ok(out)
 }
 
+/// A resolved hyperparameter of `job`.
+pub fn resolved(job: &pb::Job, name: &str) -> Kind {
+    job.resolved_hyperparams
+        .as_ref()
+        .and_then(|s| s.fields.get(name))
+        .and_then(|v| v.kind.clone())
+        .unwrap_or_else(|| panic!("{name} in {job:?}"))
+}
+
 /// Whether `job` is in `state`.
 pub fn is(job: &pb::Job, state: pb::JobState) -> bool {
     job.state == state as i32
