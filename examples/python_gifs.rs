@@ -14,7 +14,7 @@ use std::path::PathBuf;
 
 use dojo::render::{DEFAULT_WIDTH, gif};
 use dojo_envs::{ENVS, Params, ResetOptions, make};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use serde_json::{Map, Value, json};
 
 /// Steps of each episode at most (fewer when it ends first).
@@ -38,9 +38,8 @@ fn main() -> Result<(), Box<dyn Error>> {
         let mut frames = vec![env.frame()];
         let mut actions = Vec::new();
         for _ in 0..STEPS {
-            let action: Vec<f32> = (0..space.dim())
-                .map(|i| rng.random_range(space.low[i]..=space.high[i]))
-                .collect();
+            let mut action = vec![0.0; space.dim()];
+            space.sample(&mut rng, &mut action);
             let done = env.step(&action)?.done();
             frames.push(env.frame());
             actions.push(action.iter().map(|a| a.to_bits()).collect::<Vec<_>>());

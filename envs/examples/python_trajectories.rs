@@ -10,7 +10,7 @@
 
 use std::error::Error;
 
-use dojo_envs::{BoxSpace, ENVS, Params, ResetOptions, make, make_vec};
+use dojo_envs::{ActionSpace, ENVS, Params, ResetOptions, make, make_vec};
 use rand::{RngExt, SeedableRng};
 use serde_json::{Value, json};
 
@@ -26,7 +26,15 @@ fn bits32(x: &[f32]) -> Value {
     x.iter().map(|v| v.to_bits()).collect()
 }
 
-fn random_actions(rng: &mut rand_pcg::Pcg64Mcg, space: &BoxSpace, out: &mut [f32]) {
+/// Random actions for every copy in `out`: box actions drawn from 1.2 times the box, so that
+/// clipping is exercised too; discrete ones uniform among the actions.
+fn random_actions(rng: &mut rand_pcg::Pcg64Mcg, space: &ActionSpace, out: &mut [f32]) {
+    let ActionSpace::Box(space) = space else {
+        for a in out.chunks_exact_mut(1) {
+            space.sample(rng, a);
+        }
+        return;
+    };
     let d = space.dim();
     for (i, a) in out.iter_mut().enumerate() {
         let (lo, hi) = (space.low[i % d], space.high[i % d]);

@@ -3,7 +3,7 @@
 //! `cargo run --release -p dojo-envs --example random_agent -- CartPole-v1 5`
 
 use dojo_envs::{Params, ResetOptions, make};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -17,9 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         env.reset(Some(u64::from(episode)), &ResetOptions::default())?;
         let (mut ret, mut len) = (0.0, 0);
         loop {
-            for (a, (lo, hi)) in action.iter_mut().zip(space.low.iter().zip(&space.high)) {
-                *a = rng.random_range(*lo..*hi);
-            }
+            space.sample(&mut rng, &mut action);
             let step = env.step(&action)?;
             ret += step.reward;
             len += 1;

@@ -5,12 +5,22 @@
 //! bounded to 4 pi and 9 pi. The operations are Gymnasium's in its order, in float64
 //! (`tests/classic_reference.rs` checks them against recorded transitions).
 //!
-//! Not in the registry yet: its three torques are a discrete action space, and dojo's spaces
-//! are boxes until discrete action spaces go through the stack (issue 17).
+//! [`Acrobot`] is the registered environment: `n` chains stepped with [`step`], Gymnasium's
+//! `Discrete(3)` torques, its reset distribution and its picture.
 
 use std::f64::consts::PI;
 
-/// Registry id it will have.
+use rand::RngExt;
+
+use crate::batch::{Physics, parse_copy};
+use crate::env::EnvRng;
+use crate::error::{EnvError, Result};
+use crate::params::{ParamReader, ParamSpec, Params};
+use crate::render::{Frame, Rgba, View};
+use crate::space::{ActionSpace, BoxSpace, Discrete};
+use crate::spec::EnvSpec;
+
+/// Registry id.
 pub const ID: &str = "Acrobot-v1";
 /// Integration step (s).
 pub const DT: f64 = 0.2;
@@ -111,4 +121,131 @@ fn wrap(mut x: f64, m: f64, big_m: f64) -> f64 {
         x += diff;
     }
     x
+}
+
+/// Parameters of `Acrobot-v1`. Gymnasium's acrobot takes no physical parameters (its links
+/// are class constants), so neither does this one.
+pub static PARAMS: &[ParamSpec] = &[ParamSpec::int(
+    "max_episode_steps",
+    "time limit, steps",
+    MAX_EPISODE_STEPS as i64,
+    1,
+    1_000_000,
+)];
+
+/// `n` acrobots.
+pub struct Acrobot {
+    spec: EnvSpec,
+    chains: Vec<State>,
+}
+
+impl Acrobot {
+    /// Builds `n` copies from validated parameters.
+    pub fn new(params: &Params, n: usize) -> Result<Self> {
+        let p = ParamReader::new(ID, PARAMS, params)?;
+        let (v1, v2) = (MAX_VEL_1 as f32, MAX_VEL_2 as f32);
+        let spec = EnvSpec {
+            id: ID.to_owned(),
+            observation_space: BoxSpace::symmetric(&[1.0, 1.0, 1.0, 1.0, v1, v2]),
+            action_space: ActionSpace::Discrete(Discrete { n: TORQUES.len() }),
+            max_episode_steps: Some(p.int("max_episode_steps")? as u32),
+            reward_threshold: Some(-100.0),
+            goal: None,
+        };
+        Ok(Self {
+            spec,
+            chains: vec![[0.0; 4]; n],
+        })
+    }
+}
+
+impl Physics for Acrobot {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn num_envs(&self) -> usize {
+        self.chains.len()
+    }
+
+    fn reset(&mut self, i: usize, rng: &mut EnvRng, state: Option<&[f64]>) -> Result<()> {
+        self.chains[i] = match state {
+            // Gymnasium: every angle and speed uniform in [-0.1, 0.1).
+            None => std::array::from_fn(|_| rng.random_range(-0.1..0.1)),
+            Some(&[t1, t2, v1, v2])
+                if [t1, t2].iter().all(|t| (-PI..=PI).contains(t))
+                    && (-MAX_VEL_1..=MAX_VEL_1).contains(&v1)
+                    && (-MAX_VEL_2..=MAX_VEL_2).contains(&v2) =>
+            {
+                [t1, t2, v1, v2]
+            }
+            Some(s) => {
+                return Err(EnvError::InvalidState {
+                    reason: format!(
+                        "{ID} takes [theta1, theta2, dtheta1, dtheta2] with angles in [-pi, pi] \
+                         and speeds within 4 pi and 9 pi; got {}",
+                        crate::shorten(&format!("{s:?}"))
+                    ),
+                });
+            }
+        };
+        Ok(())
+    }
+
+    fn step(
+        &mut self,
+        actions: &[f32],
+        _: &mut [EnvRng],
+        rewards: &mut [f64],
+        terminated: &mut [bool],
+    ) {
+        for (i, chain) in self.chains.iter_mut().enumerate() {
+            // Checked by the caller: 0.0, 1.0 or 2.0.
+            let (next, reward, done) = step(*chain, actions[i] as usize);
+            *chain = next;
+            rewards[i] = reward;
+            terminated[i] = done;
+        }
+    }
+
+    fn observe(&self, i: usize, out: &mut [f32]) {
+        out.copy_from_slice(&observe(&self.chains[i]));
+    }
+
+    fn save_copy(&self, i: usize) -> serde_json::Value {
+        serde_json::json!(self.chains[i])
+    }
+
+    fn load_copy(&mut self, i: usize, state: &serde_json::Value) -> Result<()> {
+        self.chains[i] = parse_copy(ID, state)?;
+        Ok(())
+    }
+
+    fn frame(&self, i: usize) -> Frame {
+        // Gymnasium's picture: the two links as 0.2 m wide bars from the fixed pivot, a joint
+        // at each end, and the goal line one link's length above the pivot.
+        let [t1, t2, _, _] = self.chains[i];
+        let l1 = LINK_LENGTH_1;
+        let p1 = [l1 * t1.sin(), -l1 * t1.cos()];
+        let p2 = [p1[0] + (t1 + t2).sin(), p1[1] - (t1 + t2).cos()];
+        let pt = |p: [f64; 2]| [p[0] as f32, p[1] as f32];
+        let bound = 2.2;
+        let view = View {
+            x_min: -bound,
+            y_min: -bound,
+            x_max: bound,
+            y_max: bound,
+        };
+        let mut frame = Frame::new(view, Rgba::rgb(255, 255, 255), DT as f32);
+        let black = Rgba::rgb(0, 0, 0);
+        frame.line("goal", black, [-bound, 1.0], [bound, 1.0], 0.01);
+        let link = Rgba::rgb(0, 204, 204);
+        frame.line("link1", link, [0.0, 0.0], pt(p1), 0.2);
+        frame.line("link2", link, pt(p1), pt(p2), 0.2);
+        let joint = Rgba::rgb(204, 204, 0);
+        for p in [[0.0, 0.0], p1] {
+            frame.circle("joint", joint, pt(p), 0.1);
+        }
+        frame
+    }
 }

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::{Env, EnvRng, GoalEnv, ResetOptions, Step};
 use crate::error::{EnvError, Result};
 use crate::render::Frame;
+use crate::space::ActionSpace;
 use crate::spec::{EnvSpec, GoalSpec};
 use crate::vector::{VecEnv, VecStep};
 
@@ -212,13 +213,25 @@ impl<P: Physics> Batched<P> {
                 expected,
             });
         }
-        match actions.iter().position(|a| !a.is_finite()) {
-            Some(index) => Err(EnvError::NonFiniteAction {
+        if let Some(index) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction {
                 index,
                 value: actions[index],
-            }),
-            None => Ok(()),
+            });
         }
+        // Box actions outside the bounds are clipped by the physics, as Gymnasium's are; a
+        // discrete action outside the space has no nearest meaning, so it is refused, as
+        // Gymnasium's `assert self.action_space.contains(action)` does.
+        if let ActionSpace::Discrete(space) = &self.physics.spec().action_space
+            && let Some(index) = actions.iter().position(|&a| !space.contains(a))
+        {
+            return Err(EnvError::InvalidAction {
+                index,
+                value: actions[index],
+                n: space.n,
+            });
+        }
+        Ok(())
     }
 
     /// Steps every copy and applies the time limit; returns nothing, results stay in the buffers.

@@ -1,4 +1,9 @@
-//! `CartPole-v1`, continuous-force variant: keep a pole upright by pushing its cart.
+//! `CartPole-v1`: keep a pole upright by pushing its cart.
+//!
+//! One physics with two action interfaces, chosen by the parameter `continuous`: dojo's
+//! continuous force (the default, and what this id always meant in dojo), one value in `[-1, 1]`
+//! scaled by `force_mag`; or Gymnasium's `Discrete(2)` (`continuous = false`), action 0 pushing
+//! left and 1 right with the full `force_mag`, which is exactly the continuous form at -1 and +1.
 //!
 //! The cart slides on a prismatic multibody joint and the pole hangs from it on a revolute joint,
 //! in one rapier2d chain, so rapier solves the coupled cart-pole dynamics from the two masses and
@@ -16,7 +21,7 @@ use crate::env::EnvRng;
 use crate::error::{EnvError, Result};
 use crate::params::{ParamReader, ParamSpec, Params};
 use crate::render::{Frame, Rgba, View};
-use crate::space::BoxSpace;
+use crate::space::{ActionSpace, BoxSpace, Discrete};
 use crate::spec::EnvSpec;
 
 /// Registry id.
@@ -43,6 +48,12 @@ pub static PARAMS: &[ParamSpec] = &[
     ParamSpec::float("length", "half the pole's length, m", 0.5, 0.05, 10.0),
     ParamSpec::float("force_mag", "force at action +-1, N", 10.0, 0.1, 1000.0),
     ParamSpec::int("max_episode_steps", "time limit, steps", 500, 1, 1_000_000),
+    ParamSpec::flag(
+        "continuous",
+        "true: one force in [-1, 1] times force_mag (dojo's form); false: Gymnasium's \
+         Discrete(2), 0 pushes left and 1 right",
+        true,
+    ),
 ];
 
 /// The two coordinates of one cart-pole.
@@ -58,6 +69,8 @@ pub struct CartPole {
     world: ArticulatedWorld,
     chains: Vec<Chain>,
     force_mag: f32,
+    /// Gymnasium's two actions instead of a continuous force.
+    discrete: bool,
     /// Half the pole's length (m), for drawing.
     half_length: f32,
 }
@@ -70,6 +83,12 @@ impl CartPole {
         let masscart = p.float("masscart")? as f32;
         let masspole = p.float("masspole")? as f32;
         let l = p.float("length")? as f32;
+        let discrete = !p.flag("continuous")?;
+        let action_space = if discrete {
+            ActionSpace::Discrete(Discrete { n: 2 })
+        } else {
+            BoxSpace::symmetric(&[1.0]).into()
+        };
         let spec = EnvSpec {
             id: ID.to_owned(),
             observation_space: BoxSpace::symmetric(&[
@@ -78,7 +97,7 @@ impl CartPole {
                 2.0 * THETA_THRESHOLD,
                 f32::INFINITY,
             ]),
-            action_space: BoxSpace::symmetric(&[1.0]),
+            action_space,
             max_episode_steps: Some(p.int("max_episode_steps")? as u32),
             reward_threshold: Some(475.0),
             goal: None,
@@ -105,6 +124,7 @@ impl CartPole {
             world,
             chains,
             force_mag: p.float("force_mag")? as f32,
+            discrete,
             half_length: l,
         })
     }
@@ -154,7 +174,13 @@ impl Physics for CartPole {
         terminated: &mut [bool],
     ) {
         for (i, chain) in self.chains.iter().enumerate() {
-            let force = self.force_mag * actions[i].clamp(-1.0, 1.0);
+            // Discrete actions arrive checked: 0.0 or 1.0, pushing with -1 or +1.
+            let push = if self.discrete {
+                2.0 * actions[i] - 1.0
+            } else {
+                actions[i].clamp(-1.0, 1.0)
+            };
+            let force = self.force_mag * push;
             self.world.set_force(chain.cart, Vector::new(force, 0.0));
         }
         self.world.step();

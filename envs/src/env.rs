@@ -32,7 +32,8 @@ impl Step<'_> {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ResetOptions {
     /// Start from this physical state instead of a random one. Pendulum takes `[theta, theta_dot]`
-    /// (theta = 0 upright), CartPole `[x, x_dot, theta, theta_dot]`; other environments reject it.
+    /// (theta = 0 upright), CartPole `[x, x_dot, theta, theta_dot]`, MountainCar `[position,
+    /// velocity]`, Acrobot `[theta1, theta2, dtheta1, dtheta2]`; the others reject it.
     pub state: Option<Vec<f64>>,
 }
 

@@ -80,6 +80,16 @@ pub enum EnvError {
         /// The value.
         value: f32,
     },
+    /// A discrete action that is not one of the space's indices.
+    #[error("action[{index}] is {value}, not one of the actions 0 to {last} of Discrete({n})", last = .n - 1)]
+    InvalidAction {
+        /// Index of the first offending value (the copy, for a vectorised step).
+        index: usize,
+        /// The value.
+        value: f32,
+        /// Number of actions.
+        n: usize,
+    },
     /// An explicit reset state that does not fit the environment.
     #[error("invalid reset state: {reason}")]
     InvalidState {

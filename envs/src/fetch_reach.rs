@@ -132,7 +132,7 @@ impl FetchReach {
         let spec = EnvSpec {
             id: id.to_owned(),
             observation_space: BoxSpace::uniform(OBS_DIM, f32::NEG_INFINITY, f32::INFINITY),
-            action_space: BoxSpace::uniform(4, -1.0, 1.0),
+            action_space: BoxSpace::uniform(4, -1.0, 1.0).into(),
             max_episode_steps: Some(p.int("max_episode_steps")? as u32),
             reward_threshold: None,
             goal: Some(GoalSpec {

@@ -45,6 +45,6 @@ pub use error::{EnvError, QUOTE_LIMIT, Result, shorten};
 pub use params::{ParamKind, ParamReader, ParamSpec, ParamValue, Params, check_names, parse_value};
 pub use registry::{ENVS, EnvEntry, entry, make, make_vec, spec};
 pub use render::{Frame, Geometry, Rgba, Shape, View};
-pub use space::BoxSpace;
+pub use space::{ActionSpace, BoxSpace, Discrete};
 pub use spec::{EnvSpec, GoalSpec, RewardType};
 pub use vector::{VecEnv, VecStep};

@@ -1,4 +1,9 @@
-//! `LunarLanderContinuous-v3`: land a rocket with a main and two side engines on a helipad.
+//! `LunarLanderContinuous-v3` and `LunarLander-v3`: land a rocket with a main and two side
+//! engines on a helipad, with Gymnasium's continuous throttles or its four discrete actions.
+//!
+//! The discrete form is the continuous one at four points, as in Gymnasium's code: 0 fires
+//! nothing, 1 the left orientation engine at full power, 2 the main engine at full power, 3 the
+//! right orientation engine ([`DISCRETE_ACTIONS`]).
 //!
 //! A port of Gymnasium's `box2d/lunar_lander.py` (continuous actions) from Box2D to rapier2d:
 //! the same terrain, bodies, densities, frictions, joint anchors and limits, leg motors, engine
@@ -125,11 +130,18 @@ use crate::env::EnvRng;
 use crate::error::{EnvError, Result};
 use crate::params::{ParamReader, ParamSpec, Params};
 use crate::render::{Frame, Point, Rgba, View};
-use crate::space::BoxSpace;
+use crate::space::{ActionSpace, BoxSpace, Discrete};
 use crate::spec::EnvSpec;
 
-/// Registry id.
+/// Registry id of the continuous form.
 pub const ID: &str = "LunarLanderContinuous-v3";
+/// Registry id of the discrete form.
+pub const ID_DISCRETE: &str = "LunarLander-v3";
+
+/// The continuous action each discrete action is: Gymnasium's discrete lander sets
+/// `m_power = 1` for action 2 and `direction = action - 2`, `s_power = 1` for actions 1 and 3,
+/// which is what the continuous rules give at these points.
+pub const DISCRETE_ACTIONS: [[f32; 2]; 4] = [[0.0, 0.0], [0.0, -1.0], [1.0, 0.0], [0.0, 1.0]];
 
 /// Simulation steps per second.
 pub const FPS: f32 = 50.0;
@@ -192,7 +204,7 @@ pub const BACKSTOP: f32 = 0.1;
 /// constraint whose only bound is the maximum torque.
 const MOTOR_GAIN: f32 = 1.0e6;
 
-/// Parameters of `LunarLanderContinuous-v3`.
+/// Parameters of `LunarLanderContinuous-v3` and `LunarLander-v3`.
 pub static PARAMS: &[ParamSpec] = &[
     ParamSpec::float(
         "gravity",
@@ -339,12 +351,24 @@ pub struct LunarLander {
     config: Config,
     landers: Vec<Lander>,
     logs: Vec<EpisodeLog>,
+    /// Gymnasium's four actions instead of two throttles.
+    discrete: bool,
 }
 
 impl LunarLander {
-    /// Builds `n` copies from validated parameters.
+    /// Builds `n` copies of the continuous form from validated parameters.
     pub fn new(params: &Params, n: usize) -> Result<Self> {
-        let p = ParamReader::new(ID, PARAMS, params)?;
+        Self::build(params, n, false)
+    }
+
+    /// Builds `n` copies of the discrete form (`LunarLander-v3`).
+    pub fn new_discrete(params: &Params, n: usize) -> Result<Self> {
+        Self::build(params, n, true)
+    }
+
+    fn build(params: &Params, n: usize, discrete: bool) -> Result<Self> {
+        let id = if discrete { ID_DISCRETE } else { ID };
+        let p = ParamReader::new(id, PARAMS, params)?;
         let config = Config {
             gravity: p.float("gravity")? as f32,
             enable_wind: p.flag("enable_wind")?,
@@ -355,13 +379,20 @@ impl LunarLander {
             flight_substeps: FLIGHT_SUBSTEPS,
         };
         let tau = 2.0 * std::f32::consts::PI;
+        let action_space = if discrete {
+            ActionSpace::Discrete(Discrete {
+                n: DISCRETE_ACTIONS.len(),
+            })
+        } else {
+            BoxSpace::uniform(2, -1.0, 1.0).into()
+        };
         let spec = EnvSpec {
-            id: ID.to_owned(),
+            id: id.to_owned(),
             observation_space: BoxSpace::new(
                 vec![-2.5, -2.5, -10.0, -10.0, -tau, -10.0, 0.0, 0.0],
                 vec![2.5, 2.5, 10.0, 10.0, tau, 10.0, 1.0, 1.0],
             ),
-            action_space: BoxSpace::uniform(2, -1.0, 1.0),
+            action_space,
             max_episode_steps: Some(p.int("max_episode_steps")? as u32),
             reward_threshold: Some(200.0),
             goal: None,
@@ -372,6 +403,7 @@ impl LunarLander {
             config,
             landers,
             logs: vec![EpisodeLog::default(); n],
+            discrete,
         })
     }
 }
@@ -933,7 +965,8 @@ impl Physics for LunarLander {
         if let Some(s) = state {
             return Err(EnvError::InvalidState {
                 reason: format!(
-                    "{ID} starts from a random state and takes none; got {}",
+                    "{} starts from a random state and takes none; got {}",
+                    self.spec.id,
                     crate::shorten(&format!("{s:?}"))
                 ),
             });
@@ -955,7 +988,13 @@ impl Physics for LunarLander {
         terminated: &mut [bool],
     ) {
         for (i, lander) in self.landers.iter_mut().enumerate() {
-            let action = &actions[2 * i..2 * i + 2];
+            // A discrete action arrives checked (0 to 3) and runs, and is logged, as the
+            // continuous action it stands for.
+            let action = if self.discrete {
+                &DISCRETE_ACTIONS[actions[i] as usize]
+            } else {
+                &actions[2 * i..2 * i + 2]
+            };
             self.logs[i].actions.extend_from_slice(action);
             let (r, t) = lander.step(&self.config, action, &mut rngs[i]);
             rewards[i] = r;
@@ -973,10 +1012,11 @@ impl Physics for LunarLander {
     }
 
     fn load_copy(&mut self, i: usize, state: &serde_json::Value) -> Result<()> {
-        let saved: SavedLog = parse_copy(ID, state)?;
+        let id = &self.spec.id;
+        let saved: SavedLog = parse_copy(id, state)?;
         let rng: EnvRng =
             serde_json::from_str(&saved.rng_at_reset).map_err(|e| EnvError::InvalidState {
-                reason: format!("saved {ID} generator: {e}"),
+                reason: format!("saved {id} generator: {e}"),
             })?;
         let log = EpisodeLog {
             rng_at_reset: Some(rng.clone()),
@@ -985,7 +1025,7 @@ impl Physics for LunarLander {
         let mut rng = rng;
         if !log.actions.len().is_multiple_of(2) || log.actions.iter().any(|a| !a.is_finite()) {
             return Err(EnvError::InvalidState {
-                reason: format!("saved {ID} state has a malformed action log"),
+                reason: format!("saved {id} state has a malformed action log"),
             });
         }
         let lander = &mut self.landers[i];

@@ -64,7 +64,7 @@ impl Pendulum {
         let spec = EnvSpec {
             id: ID.to_owned(),
             observation_space: BoxSpace::symmetric(&[1.0, 1.0, MAX_SPEED]),
-            action_space: BoxSpace::symmetric(&[MAX_TORQUE]),
+            action_space: BoxSpace::symmetric(&[MAX_TORQUE]).into(),
             max_episode_steps: Some(p.int("max_episode_steps")? as u32),
             reward_threshold: None,
             goal: None,

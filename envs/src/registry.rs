@@ -6,7 +6,7 @@ use crate::error::{EnvError, Result};
 use crate::params::{ParamSpec, Params};
 use crate::spec::EnvSpec;
 use crate::vector::VecEnv;
-use crate::{cartpole, fetch_reach, lunar_lander, pendulum};
+use crate::{acrobot, cartpole, fetch_reach, lunar_lander, mountain_car, pendulum};
 
 /// One registered environment: its id, what it is, and its parameters.
 pub struct EnvEntry {
@@ -39,17 +39,43 @@ pub static ENVS: &[EnvEntry] = &[
     },
     EnvEntry {
         id: cartpole::ID,
-        summary: "balance a pole on a cart pushed by a continuous force (rapier2d multibody)",
+        summary: "balance a pole on a cart: a continuous force (Box(1), the default) or, with \
+                  continuous=false, Gymnasium's push left/right (Discrete(2)) (rapier2d multibody)",
         params: cartpole::PARAMS,
         build_single: |p| single(cartpole::CartPole::new(p, 1)),
         build_vec: |p, n| vector(cartpole::CartPole::new(p, n)),
     },
     EnvEntry {
         id: lunar_lander::ID,
-        summary: "land a rocket on a helipad with a main and two side engines (rapier2d multibody)",
+        summary: "land a rocket on a helipad with main and side engine throttles (Box(2)) \
+                  (rapier2d multibody)",
         params: lunar_lander::PARAMS,
         build_single: |p| single(lunar_lander::LunarLander::new(p, 1)),
         build_vec: |p, n| vector(lunar_lander::LunarLander::new(p, n)),
+    },
+    EnvEntry {
+        id: lunar_lander::ID_DISCRETE,
+        summary: "land a rocket on a helipad firing nothing, the left, main or right engine \
+                  (Discrete(4)) (rapier2d multibody)",
+        params: lunar_lander::PARAMS,
+        build_single: |p| single(lunar_lander::LunarLander::new_discrete(p, 1)),
+        build_vec: |p, n| vector(lunar_lander::LunarLander::new_discrete(p, n)),
+    },
+    EnvEntry {
+        id: mountain_car::ID,
+        summary: "rock an under-powered car out of a valley: push left, coast or push right \
+                  (Discrete(3)) (Gymnasium's equations)",
+        params: mountain_car::PARAMS,
+        build_single: |p| single(mountain_car::MountainCar::new(p, 1)),
+        build_vec: |p, n| vector(mountain_car::MountainCar::new(p, n)),
+    },
+    EnvEntry {
+        id: acrobot::ID,
+        summary: "swing a two-link chain's tip above a line with a torque of -1, 0 or +1 at its \
+                  middle joint (Discrete(3)) (Gymnasium's equations, RK4)",
+        params: acrobot::PARAMS,
+        build_single: |p| single(acrobot::Acrobot::new(p, 1)),
+        build_vec: |p, n| vector(acrobot::Acrobot::new(p, n)),
     },
     EnvEntry {
         id: fetch_reach::ID,

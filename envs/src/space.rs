@@ -1,4 +1,4 @@
-//! Box spaces: the shape and bounds of observations and actions.
+//! Spaces: the shape and bounds of observations (boxes) and actions (boxes or discrete).
 
 use serde::{Deserialize, Serialize};
 
@@ -58,5 +58,101 @@ impl BoxSpace {
         for (v, (lo, hi)) in x.iter_mut().zip(self.low.iter().zip(&self.high)) {
             *v = v.clamp(*lo, *hi);
         }
+    }
+}
+
+/// A Gymnasium `Discrete(n)`: one of the integers `0..n`.
+///
+/// An action of a discrete space travels as one `f32` holding the index (`0.0`, `1.0`, ...), so
+/// every buffer, batch and wire format that carries box actions carries discrete ones unchanged;
+/// `f32` holds every integer below 2^24 exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Discrete {
+    /// Number of actions.
+    pub n: usize,
+}
+
+impl Discrete {
+    /// Whether `a` is one of the indices `0..n` (a whole number; NaN never is).
+    pub fn contains(&self, a: f32) -> bool {
+        a >= 0.0 && a.fract() == 0.0 && (a as usize) < self.n
+    }
+}
+
+/// What an environment's actions are: a box of reals or one of `n` choices.
+///
+/// Serialised without a tag: a box as `{shape, low, high}` (as before discrete spaces existed,
+/// so saved policies still read), a discrete space as `{n}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ActionSpace {
+    /// Continuous actions.
+    Box(BoxSpace),
+    /// One of `n` actions.
+    Discrete(Discrete),
+}
+
+impl ActionSpace {
+    /// Values per action: the box's dimension, 1 for a discrete space (the index).
+    pub fn dim(&self) -> usize {
+        match self {
+            Self::Box(b) => b.dim(),
+            Self::Discrete(_) => 1,
+        }
+    }
+
+    /// The box, for continuous actions.
+    pub fn as_box(&self) -> Option<&BoxSpace> {
+        match self {
+            Self::Box(b) => Some(b),
+            Self::Discrete(_) => None,
+        }
+    }
+
+    /// The discrete space, for discrete actions.
+    pub fn as_discrete(&self) -> Option<&Discrete> {
+        match self {
+            Self::Discrete(d) => Some(d),
+            Self::Box(_) => None,
+        }
+    }
+
+    /// A uniformly random action into `out` (`dim()` values), as Gymnasium's `sample`: each
+    /// box component uniform in its bounds (in `[-1, 1]` where a bound is infinite), or one
+    /// index uniform in `0..n`.
+    pub fn sample(&self, rng: &mut impl rand::Rng, out: &mut [f32]) {
+        use rand::RngExt;
+        match self {
+            Self::Box(b) => {
+                for (a, (lo, hi)) in out.iter_mut().zip(b.low.iter().zip(&b.high)) {
+                    *a = if lo.is_finite() && hi.is_finite() && lo < hi {
+                        rng.random_range(*lo..*hi)
+                    } else {
+                        rng.random_range(-1.0f32..1.0)
+                    };
+                }
+            }
+            Self::Discrete(d) => out[0] = rng.random_range(0..d.n) as f32,
+        }
+    }
+
+    /// How a message names this kind of space: `Box(3)` or `Discrete(4)`.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Box(b) => format!("Box({})", b.dim()),
+            Self::Discrete(d) => format!("Discrete({})", d.n),
+        }
+    }
+}
+
+impl From<BoxSpace> for ActionSpace {
+    fn from(b: BoxSpace) -> Self {
+        Self::Box(b)
+    }
+}
+
+impl From<Discrete> for ActionSpace {
+    fn from(d: Discrete) -> Self {
+        Self::Discrete(d)
     }
 }

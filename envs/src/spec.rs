@@ -4,7 +4,7 @@ use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
-use crate::space::BoxSpace;
+use crate::space::{ActionSpace, BoxSpace};
 
 /// The static description of an environment, as Gymnasium's `EnvSpec` plus its spaces.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -14,8 +14,8 @@ pub struct EnvSpec {
     /// Observation space (for goal environments: observation, achieved goal and desired goal
     /// concatenated, see [`GoalSpec`]).
     pub observation_space: BoxSpace,
-    /// Action space.
-    pub action_space: BoxSpace,
+    /// Action space: a box of reals or `Discrete(n)`.
+    pub action_space: ActionSpace,
     /// Steps after which an episode is truncated; `None` for no limit.
     pub max_episode_steps: Option<u32>,
     /// Mean return over 100 episodes at which the task counts as solved.

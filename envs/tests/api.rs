@@ -1,6 +1,6 @@
 //! The environment interface: errors, parameters, determinism and the vectorised form.
 
-use dojo_envs::{ENVS, EnvError, ParamValue, Params, ResetOptions, make, make_vec};
+use dojo_envs::{ActionSpace, ENVS, EnvError, ParamValue, Params, ResetOptions, make, make_vec};
 use rand::{RngExt, SeedableRng};
 
 fn params(pairs: &[(&str, ParamValue)]) -> Params {
@@ -10,8 +10,28 @@ fn params(pairs: &[(&str, ParamValue)]) -> Params {
         .collect()
 }
 
-fn ids() -> impl Iterator<Item = &'static str> {
-    ENVS.iter().map(|e| e.id)
+/// Every registered environment with its default parameters, and the discrete form of
+/// CartPole-v1 (the one id with two action interfaces).
+fn forms() -> Vec<(&'static str, Params)> {
+    let mut forms: Vec<_> = ENVS.iter().map(|e| (e.id, Params::new())).collect();
+    forms.push(("CartPole-v1", params(&[("continuous", false.into())])));
+    forms
+}
+
+/// `base` with `pairs` set on top.
+fn merged(base: &Params, pairs: &[(&str, ParamValue)]) -> Params {
+    let mut p = base.clone();
+    p.extend(params(pairs));
+    p
+}
+
+/// The action that value `x` in `[-1, 1]` stands for: `x` itself in a box, in a discrete
+/// space the index of the `n`-th of `[-1, 1]` that `x` falls in.
+fn act(space: &ActionSpace, x: f32) -> f32 {
+    match space {
+        ActionSpace::Box(_) => x,
+        ActionSpace::Discrete(d) => (((x + 1.0) * 0.5 * d.n as f32) as usize).min(d.n - 1) as f32,
+    }
 }
 
 #[test]
@@ -69,8 +89,8 @@ fn valid_parameters_change_the_physics() {
 
 #[test]
 fn step_before_reset_wrong_length_and_nan_are_errors() {
-    for id in ids() {
-        let mut env = make(id, &Params::new()).expect("make");
+    for (id, base) in forms() {
+        let mut env = make(id, &base).expect("make");
         let n = env.spec().action_space.dim();
         assert!(
             matches!(env.step(&vec![0.0; n]), Err(EnvError::NeedsReset { .. })),
@@ -102,6 +122,53 @@ fn step_before_reset_wrong_length_and_nan_are_errors() {
 }
 
 #[test]
+fn discrete_actions_outside_the_space_are_errors_that_name_it() {
+    for (id, base) in forms() {
+        let mut env = make(id, &base).expect("make");
+        let Some(space) = env.spec().action_space.as_discrete().copied() else {
+            continue;
+        };
+        env.reset(Some(0), &ResetOptions::default()).expect("reset");
+        for bad in [-1.0, 0.5, space.n as f32, 1e9] {
+            let err = env.step(&[bad]).expect_err("an action outside the space");
+            let msg = err.to_string();
+            assert!(matches!(err, EnvError::InvalidAction { .. }), "{id}: {msg}");
+            assert!(
+                msg.contains(&format!("Discrete({})", space.n)),
+                "{id}: {msg}"
+            );
+        }
+        // The refused actions did not advance the episode, and every index is accepted.
+        for k in 0..space.n {
+            env.step(&[k as f32]).expect("a valid action");
+        }
+    }
+}
+
+#[test]
+fn cartpole_discrete_actions_are_the_continuous_force_at_plus_and_minus_one() {
+    let discrete = params(&[("continuous", false.into())]);
+    let mut a = make("CartPole-v1", &discrete).expect("discrete");
+    let mut b = make("CartPole-v1", &Params::new()).expect("continuous");
+    assert_eq!(a.spec().action_space.as_discrete().map(|d| d.n), Some(2));
+    a.reset(Some(3), &ResetOptions::default()).expect("reset");
+    b.reset(Some(3), &ResetOptions::default()).expect("reset");
+    for t in 0..30 {
+        let k = [0, 1, 1, 0, 1][t % 5];
+        let sa = a.step(&[k as f32]).expect("step");
+        let (oa, ra, da) = (sa.observation.to_vec(), sa.reward, sa.done());
+        let sb = b.step(&[2.0 * k as f32 - 1.0]).expect("step");
+        assert_eq!(
+            (oa.as_slice(), ra, da),
+            (sb.observation, sb.reward, sb.done())
+        );
+        if da {
+            break;
+        }
+    }
+}
+
+#[test]
 fn step_after_the_episode_ended_is_an_error() {
     let mut env = make("Pendulum-v1", &params(&[("max_episode_steps", 3.0.into())])).expect("make");
     env.reset(Some(1), &ResetOptions::default()).expect("reset");
@@ -127,9 +194,10 @@ fn explicit_state_is_validated() {
     assert_eq!(obs, [0.1, -0.2, 0.03, 0.4]);
 }
 
-fn rollout(id: &str, seed: u64, steps: usize) -> Vec<u64> {
-    let mut env = make(id, &Params::new()).expect("make");
-    let n = env.spec().action_space.dim();
+fn rollout(id: &str, base: &Params, seed: u64, steps: usize) -> Vec<u64> {
+    let mut env = make(id, base).expect("make");
+    let space = env.spec().action_space.clone();
+    let n = space.dim();
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
     let mut trace = Vec::new();
     let mut obs = env
@@ -138,7 +206,9 @@ fn rollout(id: &str, seed: u64, steps: usize) -> Vec<u64> {
         .to_vec();
     for _ in 0..steps {
         trace.extend(obs.iter().map(|x| u64::from(x.to_bits())));
-        let action: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let action: Vec<f32> = (0..n)
+            .map(|_| act(&space, rng.random_range(-1.0..1.0)))
+            .collect();
         let step = env.step(&action).expect("step");
         trace.push(step.reward.to_bits());
         obs = if step.done() {
@@ -154,21 +224,18 @@ fn rollout(id: &str, seed: u64, steps: usize) -> Vec<u64> {
 
 #[test]
 fn same_seed_same_trajectory_bit_for_bit() {
-    for id in ids() {
-        assert_eq!(rollout(id, 7, 600), rollout(id, 7, 600), "{id}");
-        assert_ne!(
-            rollout(id, 7, 50),
-            rollout(id, 8, 50),
-            "{id}: the seed is ignored"
-        );
+    for (id, base) in forms() {
+        let run = |seed, steps| rollout(id, &base, seed, steps);
+        assert_eq!(run(7, 600), run(7, 600), "{id}");
+        assert_ne!(run(7, 50), run(8, 50), "{id}: the seed is ignored");
     }
 }
 
 #[test]
 fn vectorised_copies_reset_themselves_and_keep_final_observations() {
-    for id in ids() {
+    for (id, base) in forms() {
         let limit = 5u32;
-        let p = params(&[("max_episode_steps", f64::from(limit).into())]);
+        let p = merged(&base, &[("max_episode_steps", f64::from(limit).into())]);
         let n = 3;
         let mut venv = make_vec(id, &p, n).expect("make_vec");
         let mut single = make(id, &p).expect("make");
@@ -183,7 +250,7 @@ fn vectorised_copies_reset_themselves_and_keep_final_observations() {
             .expect("reset")
             .to_vec();
         assert_eq!(&first[d..2 * d], single_first.as_slice(), "{id}");
-        let actions = vec![0.1; n * a];
+        let actions = vec![act(&venv.spec().action_space, 0.1); n * a];
         let mut returns = vec![0.0; n];
         for t in 1..=limit {
             let single_last = single
@@ -226,15 +293,18 @@ fn vectorised_copies_reset_themselves_and_keep_final_observations() {
 
 #[test]
 fn observations_stay_in_their_space() {
-    for id in ids() {
-        let mut venv = make_vec(id, &Params::new(), 4).expect("make_vec");
+    for (id, base) in forms() {
+        let mut venv = make_vec(id, &base, 4).expect("make_vec");
         let space = venv.spec().observation_space.clone();
-        let a = venv.spec().action_space.dim();
+        let actions_space = venv.spec().action_space.clone();
+        let a = actions_space.dim();
         let d = space.dim();
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
         venv.reset(Some(3)).expect("reset");
         for _ in 0..2000 {
-            let actions: Vec<f32> = (0..4 * a).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let actions: Vec<f32> = (0..4 * a)
+                .map(|_| act(&actions_space, rng.random_range(-1.0..1.0)))
+                .collect();
             let step = venv.step(&actions).expect("step");
             for row in step.observations.chunks(d) {
                 assert!(
@@ -280,11 +350,14 @@ fn vec_trace(
     rng: &mut rand_pcg::Pcg64Mcg,
     steps: usize,
 ) -> Vec<u64> {
-    let width = venv.num_envs() * venv.spec().action_space.dim();
+    let space = venv.spec().action_space.clone();
+    let width = venv.num_envs() * space.dim();
     let d = venv.spec().observation_space.dim();
     let mut trace = Vec::new();
     for _ in 0..steps {
-        let actions: Vec<f32> = (0..width).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let actions: Vec<f32> = (0..width)
+            .map(|_| act(&space, rng.random_range(-1.0..1.0)))
+            .collect();
         let step = venv.step(&actions).expect("step");
         trace.extend(step.observations.iter().map(|x| u64::from(x.to_bits())));
         trace.extend(step.rewards.iter().map(|r| r.to_bits()));
@@ -301,9 +374,9 @@ fn vec_trace(
 
 #[test]
 fn saved_state_continues_bit_for_bit() {
-    for id in ids() {
+    for (id, base) in forms() {
         // A short time limit so the saved state sits in the middle of later episodes.
-        let p = params(&[("max_episode_steps", 40.0.into())]);
+        let p = merged(&base, &[("max_episode_steps", 40.0.into())]);
         let mut venv = make_vec(id, &p, 3).expect("make_vec");
         venv.reset(Some(9)).expect("reset");
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(2);
@@ -328,15 +401,17 @@ fn saved_state_continues_bit_for_bit() {
         // Single environments too.
         let mut env = make(id, &p).expect("make");
         env.reset(Some(4), &ResetOptions::default()).expect("reset");
-        let n = env.spec().action_space.dim();
+        let space = env.spec().action_space.clone();
+        let n = space.dim();
         for t in 0..23 {
-            let a = if t % 2 == 0 { 0.3 } else { -0.3 };
+            let a = act(&space, if t % 2 == 0 { 0.3 } else { -0.3 });
             if env.step(&vec![a; n]).expect("step").done() {
                 env.reset(None, &ResetOptions::default()).expect("reset");
             }
         }
         let state = env.save_state().expect("save");
-        let next = env.step(&vec![-0.2; n]).expect("step").observation.to_vec();
+        let last = vec![act(&space, -0.2); n];
+        let next = env.step(&last).expect("step").observation.to_vec();
         let mut other = make(id, &p).expect("make");
         other.load_state(&state).expect("load");
         assert_eq!(
@@ -344,7 +419,7 @@ fn saved_state_continues_bit_for_bit() {
             env_observation_before(&state, id, &p).as_slice()
         );
         assert_eq!(
-            other.step(&vec![-0.2; n]).expect("step").observation,
+            other.step(&last).expect("step").observation,
             next.as_slice(),
             "{id}"
         );

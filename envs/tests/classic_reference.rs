@@ -89,3 +89,37 @@ fn acrobot_steps_as_gymnasium_does_bit_for_bit() {
         "edge rows: {ends} at the goal, {limited} at a speed limit"
     );
 }
+
+/// The registered environments (`make`) step the recorded rows as the functions do: the
+/// reset state, the discrete action as one float, the observation, reward and termination.
+#[test]
+fn the_registered_environments_reproduce_the_recorded_rows() {
+    use dojo_envs::{Params, ResetOptions, make};
+    for (id, file, state_len) in [
+        (mountain_car::ID, "mountain_car_v0_transitions.csv", 2),
+        (acrobot::ID, "acrobot_v1_transitions.csv", 4),
+    ] {
+        let mut env = make(id, &Params::new()).expect("make");
+        let obs_len = env.spec().observation_space.dim();
+        for (i, r) in rows(file).iter().enumerate() {
+            // Recorded edge states may lie outside what a reset accepts (past a speed limit);
+            // the functions above cover those.
+            if env
+                .reset(None, &ResetOptions::with_state(&r[..state_len]))
+                .is_err()
+            {
+                continue;
+            }
+            let step = env.step(&[r[state_len] as f32]).expect("step");
+            let base = state_len + 1;
+            assert_eq!(step.reward, r[base], "{id} row {i}");
+            assert_eq!(step.terminated, r[base + 1] == 1.0, "{id} row {i}");
+            let obs_at = base + 2 + state_len;
+            let want: Vec<f32> = r[obs_at..obs_at + obs_len]
+                .iter()
+                .map(|&x| x as f32)
+                .collect();
+            assert_eq!(step.observation, want.as_slice(), "{id} row {i}");
+        }
+    }
+}

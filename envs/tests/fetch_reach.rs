@@ -387,8 +387,14 @@ fn actions_are_clipped_and_spaces_match_gymnasium() {
     let ob = b.step(&[1.0, -1.0, 1.0, 0.0]).unwrap().observation.to_vec();
     assert_eq!(oa, ob);
     let spec = Env::spec(&a);
-    assert_eq!(spec.action_space.low, vec![-1.0; 4]);
-    assert_eq!(spec.action_space.high, vec![1.0; 4]);
+    assert_eq!(
+        spec.action_space.as_box().expect("a box").low,
+        vec![-1.0; 4]
+    );
+    assert_eq!(
+        spec.action_space.as_box().expect("a box").high,
+        vec![1.0; 4]
+    );
     assert!(
         spec.observation_space
             .low

@@ -213,7 +213,8 @@ fn fetch_reach_gripper_is_at_the_achieved_goal_in_both_views() {
 /// Runs one seeded episode with random actions, drawing every step or not at all.
 fn episode(id: &str, draw: bool) -> (Vec<Vec<f32>>, Vec<f64>, usize) {
     let mut env = make(id, &Params::new()).unwrap();
-    let dim = env.spec().action_space.dim();
+    let space = env.spec().action_space.clone();
+    let mut action = vec![0.0; space.dim()];
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(17);
     let mut observations = vec![
         env.reset(Some(4), &ResetOptions::default())
@@ -226,7 +227,8 @@ fn episode(id: &str, draw: bool) -> (Vec<Vec<f32>>, Vec<f64>, usize) {
         if draw {
             shapes += env.frame().shapes.len();
         }
-        let step = env.step(&random_action(&mut rng, dim)).unwrap();
+        space.sample(&mut rng, &mut action);
+        let step = env.step(&action).unwrap();
         observations.push(step.observation.to_vec());
         rewards.push(step.reward);
         if step.done() {
@@ -261,7 +263,8 @@ fn drawing_every_step_leaves_the_trajectory_bit_identical() {
 fn every_frame_is_inside_a_sensible_view() {
     for id in ENVS.iter().map(|e| e.id) {
         let mut env = make(id, &Params::new()).unwrap();
-        let dim = env.spec().action_space.dim();
+        let space = env.spec().action_space.clone();
+        let mut action = vec![0.0; space.dim()];
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
         env.reset(Some(1), &ResetOptions::default()).unwrap();
         let margin = if id.starts_with("LunarLander") {
@@ -297,7 +300,8 @@ fn every_frame_is_inside_a_sensible_view() {
                     shape.name
                 );
             }
-            if env.step(&random_action(&mut rng, dim)).unwrap().done() {
+            space.sample(&mut rng, &mut action);
+            if env.step(&action).unwrap().done() {
                 break;
             }
         }

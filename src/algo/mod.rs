@@ -171,6 +171,25 @@ pub trait Learner: Send {
     fn set_total_steps(&mut self, total_steps: u64);
 }
 
+/// The box of `env`'s actions, for an algorithm that acts with real numbers; the continuous
+/// learners call this before building anything, so a discrete environment is refused by name.
+pub fn box_actions(
+    algo: Algo,
+    env: &dojo_envs::EnvSpec,
+) -> Result<dojo_envs::BoxSpace, LearnError> {
+    match &env.action_space {
+        dojo_envs::ActionSpace::Box(b) => Ok(b.clone()),
+        other => Err(LearnError::Incompatible {
+            algo: algo.name(),
+            env: env.id.clone(),
+            reason: format!(
+                "its actions are {}, and {algo} needs continuous actions (a Box)",
+                other.describe()
+            ),
+        }),
+    }
+}
+
 /// The hyperparameters a running job of `algo` may change (UpdateJob).
 pub fn changeable_hyperparameters(algo: Algo) -> &'static [&'static str] {
     use hyper::Config;
@@ -400,6 +419,7 @@ pub struct Resolved {
 /// Checks a spec (environment, parameters, hyperparameters) without allocating the learner.
 pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
     let env = dojo_envs::spec(&spec.env_id, &spec.env_params)?;
+    box_actions(spec.algo, &env)?;
     let (d, a) = (env.observation_space.dim(), env.action_space.dim());
     // The replay buffer, and the hindsight index beside it on goal environments.
     let replay = |n: usize, n_sampled_goal: u32| {

@@ -9,7 +9,7 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use dojo_envs::{Env, EnvSpec, ResetOptions, make};
+use dojo_envs::{BoxSpace, Env, EnvSpec, ResetOptions, make};
 use rand::{Rng, RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -105,6 +105,8 @@ struct Progress {
 /// The environment, the replay buffer and the bookkeeping of one off-policy run.
 pub struct Collector {
     spec: EnvSpec,
+    /// The environment's action box (policy actions in `[-1, 1]` are scaled into it).
+    action_box: BoxSpace,
     env: Box<dyn Env>,
     settings: LoopSettings,
     /// Observation the next action is chosen for.
@@ -140,6 +142,7 @@ impl Collector {
     ) -> Result<Self, LearnError> {
         let env = make(&spec.env_id, &spec.env_params)?;
         let env_spec = env.spec().clone();
+        let action_box = super::box_actions(spec.algo, &env_spec)?;
         let (d, a) = (
             env_spec.observation_space.dim(),
             env_spec.action_space.dim(),
@@ -162,6 +165,7 @@ impl Collector {
             obs: vec![0.0; d],
             env_action: vec![0.0; a],
             episode_actions: Vec::new(),
+            action_box,
             spec: env_spec,
             env,
             settings,
@@ -272,7 +276,7 @@ impl Collector {
     /// Steps the environment with a policy action in `[-1, 1]`, stores the transition and
     /// returns the finished episode's metrics if this step ended one (losses not yet filled).
     pub fn step(&mut self, scaled_action: &[f32]) -> Result<Option<EpisodeMetrics>, LearnError> {
-        unscale_action(&self.spec.action_space, scaled_action, &mut self.env_action);
+        unscale_action(&self.action_box, scaled_action, &mut self.env_action);
         let step = self.env.step(&self.env_action)?;
         self.episode_actions.extend_from_slice(&self.env_action);
         let (terminated, truncated) = (step.terminated, step.truncated && !step.terminated);
@@ -474,6 +478,7 @@ pub fn evaluate(
 ) -> Result<EvalMetrics, LearnError> {
     let mut env = make(&spec.env_id, &spec.env_params)?;
     let env_spec = env.spec().clone();
+    let action_box = super::box_actions(spec.algo, &env_spec)?;
     let mut scaled = vec![0.0; env_spec.action_space.dim()];
     let mut action = scaled.clone();
     let mut seeds = LearnRng::seed_from_u64(seed);
@@ -491,7 +496,7 @@ pub fn evaluate(
                 None => seen.copy_from_slice(&obs),
             }
             policy(&seen, &mut scaled);
-            unscale_action(&env_spec.action_space, &scaled, &mut action);
+            unscale_action(&action_box, &scaled, &mut action);
             let step = env.step(&action)?;
             steps += 1;
             ret += step.reward;

@@ -11,12 +11,17 @@
 //!   -> Add 1, Mul (high - low) / 2, Add low                    -> action [batch, action_dim]
 //! ```
 //!
+//! A discrete policy (DQN's Q-values, A2C's logits) ends instead in `ArgMax` over the outputs
+//! (the first of equal ones) cast to float: `action` is `[batch, 1]`, the index as Act gives it.
+//!
 //! Gaussian heads (SAC, PPO) output `[mean, log_std]`; the deterministic action needs the
 //! mean only, so the last layer is written with its first `action_dim` outputs (each output is
 //! its own dot product, so this is the same function on them).
 
+use dojo_envs::ActionSpace;
+
 use crate::nn::Activation;
-use crate::onnx::{Dim, Graph};
+use crate::onnx::{Dim, Graph, int_attribute};
 
 use super::policy::{Policy, PolicyHead};
 
@@ -82,6 +87,22 @@ impl Policy {
             };
         }
         x = match self.head {
+            PolicyHead::Greedy | PolicyHead::Categorical => {
+                let index = g.node(
+                    "ArgMax",
+                    &[&x],
+                    vec![int_attribute("axis", 1), int_attribute("keepdims", 1)],
+                    None,
+                );
+                // TensorProto.DataType FLOAT = 1.
+                g.node(
+                    "Cast",
+                    &[&index],
+                    vec![int_attribute("to", 1)],
+                    Some("action"),
+                );
+                return self.finish(g, a);
+            }
             PolicyHead::Deterministic => x,
             PolicyHead::SquashedGaussian => g.node("Tanh", &[&x], vec![], None),
             PolicyHead::Gaussian => {
@@ -91,7 +112,9 @@ impl Policy {
             }
         };
         // env_action = low + (action + 1) / 2 * (high - low), as `unscale_action`.
-        let space = &self.action_space;
+        let ActionSpace::Box(space) = &self.action_space else {
+            unreachable!("Policy::act refuses a continuous head on a discrete space")
+        };
         let one = g.constant("one", &[], vec![1.0]);
         let half_range = space
             .low
@@ -104,6 +127,11 @@ impl Policy {
         let shifted = g.node("Add", &[&x, &one], vec![], None);
         let stretched = g.node("Mul", &[&shifted, &half_range], vec![], None);
         g.node("Add", &[&stretched, &low], vec![], Some("action"));
+        self.finish(g, a)
+    }
+
+    /// The model around graph `g`, whose output `action` has `a` values per row.
+    fn finish(&self, g: Graph, a: usize) -> Vec<u8> {
         let doc = format!(
             "dojo {} policy for {}: the deterministic action (in environment units) for a batch \
              of observations",

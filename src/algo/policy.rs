@@ -1,7 +1,9 @@
 //! The networks the off-policy learners share: Q critics, deterministic and squashed-Gaussian
-//! actors, and the action scaling between a policy's `[-1, 1]` and the environment's units.
+//! actors, and the action scaling between a policy's `[-1, 1]` and the environment's units;
+//! and [`Policy`], a trained policy of any learner on its own.
 
-use dojo_envs::BoxSpace;
+use dojo_envs::{ActionSpace, BoxSpace};
+use rand::RngExt;
 
 use crate::nn::{Activation, Adam, Init, Mlp, NnError, Precision};
 
@@ -231,6 +233,52 @@ pub enum PolicyHead {
     /// The output is `[mean, log_std]`; the action is `mean + std * eps` clipped to `[-1, 1]`,
     /// and the clipped mean when deterministic (PPO: SB3 clips to the box, it does not squash).
     Gaussian,
+    /// Discrete actions: the outputs are the actions' Q-values and the action is the index of
+    /// the largest, whether deterministic or not (DQN: exploration is the learner's, not the
+    /// policy's, as SB3's `QNetwork._predict`).
+    Greedy,
+    /// Discrete actions: the outputs are the logits of a categorical distribution; the action
+    /// is the index of the largest when deterministic, a draw from `softmax(logits)` otherwise
+    /// (A2C, REINFORCE).
+    Categorical,
+}
+
+impl PolicyHead {
+    /// Whether the head chooses among discrete actions.
+    pub fn is_discrete(self) -> bool {
+        matches!(self, Self::Greedy | Self::Categorical)
+    }
+}
+
+/// The index of the largest value, the first of equal ones (as `torch.argmax` and
+/// `numpy.argmax`); NaN is never chosen over a number.
+pub fn argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] || values[best].is_nan() {
+            best = i;
+        }
+    }
+    best
+}
+
+/// A draw from `softmax(logits)` by inverting the cumulative distribution at one uniform
+/// number; computed relative to the largest logit so no exponential overflows.
+pub fn sample_logits(logits: &[f32], rng: &mut LearnRng) -> usize {
+    let top = logits[argmax(logits)];
+    let total: f32 = logits.iter().map(|l| (l - top).exp()).sum();
+    let mut u = rng.random::<f32>() * total;
+    for (i, l) in logits.iter().enumerate() {
+        u -= (l - top).exp();
+        if u < 0.0 {
+            return i;
+        }
+    }
+    // Rounding can leave a sliver at the end: it belongs to the last action with mass.
+    logits
+        .iter()
+        .rposition(|l| (l - top).exp() > 0.0)
+        .unwrap_or(0)
 }
 
 /// A trained policy on its own: the actor network and what is needed to turn an observation
@@ -247,8 +295,9 @@ pub struct Policy {
     pub net: Mlp,
     /// Observation size.
     pub obs_dim: usize,
-    /// The environment's action box, for scaling.
-    pub action_space: BoxSpace,
+    /// The environment's action space: the box continuous actions are scaled into, or the
+    /// number of discrete actions.
+    pub action_space: ActionSpace,
     /// Observation statistics the network expects its input normalised with.
     pub normalizer: Option<super::normalize::ObsNormalizer>,
 }
@@ -272,7 +321,6 @@ impl Policy {
         {
             return Err(super::LearnError::NonFiniteObservation { index, value });
         }
-        let a = self.action_space.dim();
         let out = match &self.normalizer {
             Some(norm) => {
                 let mut x = vec![0.0; self.obs_dim];
@@ -281,6 +329,28 @@ impl Policy {
             }
             None => self.net.predict(observation),
         };
+        let space = match (&self.action_space, self.head) {
+            (ActionSpace::Discrete(_), PolicyHead::Greedy) => {
+                return Ok(vec![argmax(&out) as f32]);
+            }
+            (ActionSpace::Discrete(_), PolicyHead::Categorical) => {
+                let k = if deterministic {
+                    argmax(&out)
+                } else {
+                    sample_logits(&out, rng)
+                };
+                return Ok(vec![k as f32]);
+            }
+            (ActionSpace::Box(space), head) if !head.is_discrete() => space,
+            (space, head) => {
+                return Err(super::LearnError::Incompatible {
+                    algo: self.algo.name(),
+                    env: self.env_id.clone(),
+                    reason: format!("a {head:?} policy head cannot act in {}", space.describe()),
+                });
+            }
+        };
+        let a = space.dim();
         let scaled = match self.head {
             PolicyHead::Deterministic => out,
             PolicyHead::SquashedGaussian => {
@@ -303,9 +373,10 @@ impl Policy {
                     (out[j] + noise).clamp(-1.0, 1.0)
                 })
                 .collect(),
+            PolicyHead::Greedy | PolicyHead::Categorical => unreachable!("matched above"),
         };
         let mut action = vec![0.0; a];
-        unscale_action(&self.action_space, &scaled, &mut action);
+        unscale_action(space, &scaled, &mut action);
         Ok(action)
     }
 
@@ -340,6 +411,18 @@ impl Policy {
                  clip(mean + exp(log_std) * N(0, 1), -1, 1)",
                 2 * a
             ),
+            PolicyHead::Greedy => "the outputs are the Q-values of the actions; the action is \
+                                   the index of the largest (the first of equal ones)"
+                .to_owned(),
+            PolicyHead::Categorical => "the outputs are the logits of a categorical \
+                                        distribution over the actions; the action is the index \
+                                        of the largest (deterministic) or a draw from \
+                                        softmax(logits)"
+                .to_owned(),
+        };
+        let action_scaling = match self.action_space {
+            ActionSpace::Box(_) => Some("env_action = low + (action + 1) / 2 * (high - low)"),
+            ActionSpace::Discrete(_) => None,
         };
         let description = serde_json::json!({
             "format": "dojo-policy-v1",
@@ -351,7 +434,7 @@ impl Policy {
             "observation_dim": self.obs_dim,
             "action_space": self.action_space,
             "output": output,
-            "action_scaling": "env_action = low + (action + 1) / 2 * (high - low)",
+            "action_scaling": action_scaling,
             "observation_normalization": self.normalizer.as_ref().map(|n| {
                 let (mean, var) = n.stats();
                 serde_json::json!({

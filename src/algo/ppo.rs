@@ -31,7 +31,7 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
-use dojo_envs::{EnvSpec, VecEnv, make_vec};
+use dojo_envs::{BoxSpace, EnvSpec, VecEnv, make_vec};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
@@ -330,6 +330,8 @@ pub struct Ppo {
     spec: LearnerSpec,
     config: PpoConfig,
     env_spec: EnvSpec,
+    /// The environment's action box (policy actions in `[-1, 1]` are scaled into it).
+    action_box: BoxSpace,
     env: Box<dyn VecEnv>,
     /// Observations the next actions are chosen for, `[n_envs * obs_dim]`.
     obs: Vec<f32>,
@@ -459,6 +461,7 @@ impl Ppo {
         let n = config.n_envs;
         let mut env = make_vec(&spec.env_id, &spec.env_params, n)?;
         let env_spec = env.spec().clone();
+        let action_box = super::box_actions(spec.algo, &env_spec)?;
         let (d, a) = (
             env_spec.observation_space.dim(),
             env_spec.action_space.dim(),
@@ -517,6 +520,7 @@ impl Ppo {
             obs,
             env,
             env_spec,
+            action_box,
             rng,
             progress: Progress {
                 total_steps: 0,
@@ -565,6 +569,7 @@ impl Ppo {
         let Self {
             env,
             env_spec,
+            action_box,
             obs,
             policy,
             log_std,
@@ -601,7 +606,7 @@ impl Ppo {
                 .chunks_exact(a)
                 .zip(s.env_actions.chunks_exact_mut(a))
             {
-                unscale_action(&env_spec.action_space, scaled, out);
+                unscale_action(action_box, scaled, out);
             }
             let step = env.step(&s.env_actions)?;
 

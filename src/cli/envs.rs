@@ -1,7 +1,7 @@
 //! `dojo envs`: the environments with their spaces and parameters.
 
 use anyhow::Context;
-use dojo_envs::{BoxSpace, EnvSpec};
+use dojo_envs::{ActionSpace, BoxSpace, EnvSpec};
 
 /// Prints every registered environment, as a table or as JSON.
 pub fn run(json: bool) -> anyhow::Result<()> {
@@ -39,8 +39,16 @@ fn describe(spec: &EnvSpec) -> String {
     format!(
         "observation {}, action {}, {limit}",
         values(&spec.observation_space),
-        values(&spec.action_space)
+        actions(&spec.action_space)
     )
+}
+
+/// "1 value" for a box, "one of 4" for a discrete space.
+fn actions(space: &ActionSpace) -> String {
+    match space {
+        ActionSpace::Box(b) => values(b),
+        ActionSpace::Discrete(d) => format!("one of {}", d.n),
+    }
 }
 
 /// "3 values", "1 value", "2x4 values".
@@ -60,6 +68,11 @@ mod tests {
         assert_eq!(
             describe(&spec),
             "observation 3 values, action 1 value, time limit 200 steps"
+        );
+        let discrete = dojo_envs::spec("LunarLander-v3", &dojo_envs::Params::new()).unwrap();
+        assert_eq!(
+            describe(&discrete),
+            "observation 8 values, action one of 4, time limit 1000 steps"
         );
         spec.max_episode_steps = None;
         assert!(

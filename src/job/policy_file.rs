@@ -17,7 +17,7 @@ use crate::algo::normalize::ObsNormalizer;
 use crate::algo::policy::{Policy, PolicyHead};
 use crate::checkpoint::{self, CHECKSUM_KIND, CHECKSUM_PLACEHOLDER};
 use crate::nn::{Activation, Init, Mlp};
-use dojo_envs::BoxSpace;
+use dojo_envs::ActionSpace;
 
 use super::JobError;
 use super::store::write_atomic;
@@ -37,7 +37,8 @@ struct Header {
     env_id: String,
     head: PolicyHead,
     obs_dim: usize,
-    action_space: BoxSpace,
+    /// A box (files from before discrete spaces hold one) or `{n}`.
+    action_space: ActionSpace,
     sizes: Vec<usize>,
     hidden: Activation,
     output: Activation,
@@ -148,6 +149,7 @@ fn decode(bytes: &[u8], path: &Path) -> Result<Snapshot, JobError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dojo_envs::BoxSpace;
 
     fn snapshot() -> Snapshot {
         let mut rng = LearnRng::seed_from_u64(3);
@@ -166,7 +168,7 @@ mod tests {
                 head: PolicyHead::SquashedGaussian,
                 net,
                 obs_dim: 3,
-                action_space: BoxSpace::new(vec![-2.0], vec![2.0]),
+                action_space: BoxSpace::new(vec![-2.0], vec![2.0]).into(),
                 normalizer: None,
             },
             step: 1200,

@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use dojo_envs::{Frame, ResetOptions};
@@ -181,16 +181,11 @@ impl Manager {
                     .policy
                     .act(&observation, true, &mut rng)
                     .map_err(|e| failed("the policy", &e))?,
-                None => (0..action_dim)
-                    .map(|k| {
-                        let (lo, hi) = (action_space.low[k], action_space.high[k]);
-                        if lo.is_finite() && hi.is_finite() && lo < hi {
-                            rng.random_range(lo..hi)
-                        } else {
-                            rng.random_range(-1.0f32..1.0)
-                        }
-                    })
-                    .collect(),
+                None => {
+                    let mut action = vec![0.0; action_dim];
+                    action_space.sample(&mut rng, &mut action);
+                    action
+                }
             };
             let step = env.step(&action).map_err(|e| failed("a step", &e))?;
             episode.rewards.push(step.reward);

@@ -535,6 +535,19 @@ fn space(s: &dojo_envs::BoxSpace) -> pb::Space {
         shape: s.shape.iter().map(|&n| n as u32).collect(),
         low: s.low.clone(),
         high: s.high.clone(),
+        n: None,
+    }
+}
+
+fn action_space(s: &dojo_envs::ActionSpace) -> pb::Space {
+    match s {
+        dojo_envs::ActionSpace::Box(b) => space(b),
+        dojo_envs::ActionSpace::Discrete(d) => pb::Space {
+            shape: vec![1],
+            low: vec![0.0],
+            high: vec![d.n.saturating_sub(1) as f32],
+            n: Some(d.n as u32),
+        },
     }
 }
 
@@ -575,7 +588,7 @@ pub fn environments() -> Result<Vec<pb::Environment>, JobError> {
             id: entry.id.to_owned(),
             summary: entry.summary.to_owned(),
             observation_space: Some(space(&spec.observation_space)),
-            action_space: Some(space(&spec.action_space)),
+            action_space: Some(action_space(&spec.action_space)),
             max_episode_steps: spec.max_episode_steps,
             reward_threshold: spec.reward_threshold,
             goal_conditioned: spec.goal.is_some(),

@@ -236,14 +236,19 @@ fn spec_dict<'py>(py: Python<'py>, spec: &dojo_envs::EnvSpec) -> PyResult<Bound<
         "observation_high",
         PyArray1::from_slice(py, &spec.observation_space.high),
     )?;
-    d.set_item(
-        "action_low",
-        PyArray1::from_slice(py, &spec.action_space.low),
-    )?;
-    d.set_item(
-        "action_high",
-        PyArray1::from_slice(py, &spec.action_space.high),
-    )?;
+    // A box gives its bounds; a discrete space its number of actions (Gymnasium's Discrete).
+    match &spec.action_space {
+        dojo_envs::ActionSpace::Box(b) => {
+            d.set_item("action_low", PyArray1::from_slice(py, &b.low))?;
+            d.set_item("action_high", PyArray1::from_slice(py, &b.high))?;
+            d.set_item("action_n", py.None())?;
+        }
+        dojo_envs::ActionSpace::Discrete(space) => {
+            d.set_item("action_low", py.None())?;
+            d.set_item("action_high", py.None())?;
+            d.set_item("action_n", space.n)?;
+        }
+    }
     d.set_item("max_episode_steps", spec.max_episode_steps)?;
     d.set_item("reward_threshold", spec.reward_threshold)?;
     match &spec.goal {
