@@ -473,14 +473,35 @@ struct EnvInfo {
     id: String,
     obs: usize,
     act: usize,
+    /// The number of actions of a discrete action space (at the default parameters).
+    discrete: Option<u32>,
     goal: bool,
     params: Vec<pb::Parameter>,
+}
+
+impl EnvInfo {
+    /// Whether a spec's environment parameters give a discrete action space: ListEnvironments'
+    /// space, or where the environment takes Gymnasium's `continuous` flag, the flag's word
+    /// (its doc: false is the discrete form). `None` when the flag's value is not a boolean
+    /// (refused as an environment parameter).
+    fn discrete_with(&self, env_params: &BTreeMap<String, Value>) -> Option<bool> {
+        let has_flag = self.params.iter().any(|p| {
+            p.name == "continuous" && matches!(p.kind, Some(pb::parameter::Kind::Bool(_)))
+        });
+        match env_params.get("continuous").map(|v| &v.kind) {
+            Some(Some(Kind::BoolValue(c))) if has_flag => Some(!c),
+            Some(_) if has_flag => None,
+            _ => Some(self.discrete.is_some()),
+        }
+    }
 }
 
 /// An algorithm as ListAlgorithms describes it.
 #[derive(Clone, Debug)]
 struct AlgoInfo {
     name: String,
+    /// The kinds of action space it runs on ("box", "discrete").
+    action_spaces: Vec<String>,
     defaults: BTreeMap<String, Value>,
     presets: BTreeMap<String, BTreeMap<String, Value>>,
 }
@@ -2245,6 +2266,19 @@ impl Catalog {
                     f.wrong.push(path("batch_size"));
                 }
             }
+            // An algorithm runs on the kinds of action space ListAlgorithms names; another is
+            // refused on spec.algo ("cannot run on").
+            let params: BTreeMap<String, Value> = spec
+                .env_params
+                .iter()
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect();
+            if let Some(discrete) = env.discrete_with(&params) {
+                let kind = if discrete { "discrete" } else { "box" };
+                if !a.action_spaces.iter().any(|k| k == kind) {
+                    f.wrong.push("spec.algo".into());
+                }
+            }
             let (bytes, flops) = cost(a, env, &given);
             f.maybe_big = bytes > SMALL_BYTES || flops > SMALL_FLOPS || !f.unsure.is_empty();
         }
@@ -3318,6 +3352,28 @@ impl Ctx {
                 if reply.action.iter().any(|x| !x.is_finite()) {
                     return Err(format!("a non-finite action {:?}", reply.action));
                 }
+                // A discrete action comes with its index, which is the one value sent; an
+                // environment without a `continuous` flag has the kind ListEnvironments says.
+                if let Some(k) = reply.index
+                    && reply.action != [k as f32]
+                {
+                    return Err(format!("index {k} with action {:?}", reply.action));
+                }
+                if let Some(env) = env
+                    && !env.params.iter().any(|p| p.name == "continuous")
+                    && env.discrete.is_some() != reply.index.is_some()
+                {
+                    return Err(format!(
+                        "index {:?} from a policy of {}, whose actions are {}",
+                        reply.index,
+                        env.id,
+                        if env.discrete.is_some() {
+                            "discrete"
+                        } else {
+                            "a box"
+                        }
+                    ));
+                }
                 if let IdForm::Canonical(n) = id_form(&r.job_id) {
                     self.mark(n, |j| j.has_policy = true);
                 }
@@ -4156,6 +4212,7 @@ async fn catalog(grpc: &Grpc<Channel>) -> Catalog {
         .map(|e| EnvInfo {
             obs: e.observation_space.as_ref().map_or(0, |s| s.low.len()),
             act: e.action_space.as_ref().map_or(0, |s| s.low.len()),
+            discrete: e.action_space.as_ref().and_then(|s| s.n),
             goal: e.goal_conditioned,
             params: e.parameters,
             id: e.id,
@@ -4167,6 +4224,7 @@ async fn catalog(grpc: &Grpc<Channel>) -> Catalog {
         .into_iter()
         .map(|a| AlgoInfo {
             name: a.name,
+            action_spaces: a.action_spaces,
             defaults: a
                 .defaults
                 .map(|s| s.fields.into_iter().collect())

@@ -429,7 +429,20 @@ async fn every_input_error_has_its_status_code() {
             "Pendulum-v1",
         ),
         (Box::new(|s| s.env_id.clear()), "spec.env_id", "Pendulum-v1"),
-        (Box::new(|s| s.algo = "dqn".into()), "spec.algo", "sac"),
+        (Box::new(|s| s.algo = "rainbow".into()), "spec.algo", "sac"),
+        (
+            Box::new(|s| s.env_id = "MountainCar-v0".into()),
+            "spec.algo",
+            "sac cannot run on MountainCar-v0: its actions are Discrete(3)",
+        ),
+        (
+            Box::new(|s| {
+                s.env_id = "CartPole-v1".into();
+                s.env_params.insert("continuous".into(), boolean(false));
+            }),
+            "spec.algo",
+            "Discrete(2)",
+        ),
         (Box::new(|s| s.total_steps = 0), "spec.total_steps", "[1, "),
         (
             Box::new(|s| s.total_steps = u64::MAX),
@@ -704,6 +717,17 @@ async fn listing_filters_by_state_and_label_and_paginates() {
         .unwrap();
     assert_eq!(pendulum.observation_space.as_ref().unwrap().shape, [3]);
     assert_eq!(pendulum.action_space.as_ref().unwrap().high, [2.0]);
+    assert_eq!(pendulum.action_space.as_ref().unwrap().n, None);
+    let mountain_car = envs
+        .environments
+        .iter()
+        .find(|e| e.id == "MountainCar-v0")
+        .unwrap();
+    let discrete = mountain_car.action_space.as_ref().unwrap();
+    assert_eq!(
+        (discrete.n, &discrete.shape, &discrete.low, &discrete.high),
+        (Some(3), &vec![1], &vec![0.0], &vec![2.0])
+    );
     let g = pendulum.parameters.iter().find(|p| p.name == "g").unwrap();
     assert!(matches!(
         g.kind,
@@ -729,6 +753,7 @@ async fn listing_filters_by_state_and_label_and_paginates() {
             .contains_key("ent_coef")
     );
     assert!(sac.presets.iter().any(|p| p.env_id == "Pendulum-v1"));
+    assert_eq!(sac.action_spaces, ["box"]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -21,6 +21,21 @@ const VEC_ENVS: usize = 3;
 const VEC_STEPS: usize = 250;
 /// Seed of the first reset; the single env continues its stream on later resets.
 const SEED: u64 = 7;
+/// The time limit of the recordings where the default one is longer than random play lasts
+/// (Acrobot's 500: a random policy rarely swings up), so they span several episodes.
+const SHORT_LIMIT: u32 = 120;
+
+/// The parameters an environment is recorded with (written into the file for the replay).
+fn recording_params(id: &str) -> Params {
+    let mut p = Params::new();
+    if id == dojo_envs::acrobot::ID {
+        p.insert(
+            "max_episode_steps".to_owned(),
+            dojo_envs::ParamValue::Number(f64::from(SHORT_LIMIT)),
+        );
+    }
+    p
+}
 
 fn bits32(x: &[f32]) -> Value {
     x.iter().map(|v| v.to_bits()).collect()
@@ -44,7 +59,7 @@ fn random_actions(rng: &mut rand_pcg::Pcg64Mcg, space: &ActionSpace, out: &mut [
 }
 
 fn single(id: &str, rng: &mut rand_pcg::Pcg64Mcg) -> Result<Value, Box<dyn Error>> {
-    let mut env = make(id, &Params::new())?;
+    let mut env = make(id, &recording_params(id))?;
     let space = env.spec().action_space.clone();
     let mut action = vec![0.0; space.dim()];
     let mut episodes = Vec::new();
@@ -74,7 +89,7 @@ fn single(id: &str, rng: &mut rand_pcg::Pcg64Mcg) -> Result<Value, Box<dyn Error
 }
 
 fn vector(id: &str, rng: &mut rand_pcg::Pcg64Mcg) -> Result<Value, Box<dyn Error>> {
-    let mut env = make_vec(id, &Params::new(), VEC_ENVS)?;
+    let mut env = make_vec(id, &recording_params(id), VEC_ENVS)?;
     let space = env.spec().action_space.clone();
     let mut actions = vec![0.0; space.dim() * VEC_ENVS];
     let reset_obs = bits32(env.reset(Some(SEED))?);
@@ -103,7 +118,13 @@ fn main() -> Result<(), Box<dyn Error>> {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(1000 + k as u64);
         let single = single(e.id, &mut rng)?;
         let vector = vector(e.id, &mut rng)?;
-        envs.insert(e.id.to_owned(), json!({"single": single, "vector": vector}));
+        let limit = recording_params(e.id)
+            .get("max_episode_steps")
+            .map(|_| SHORT_LIMIT);
+        envs.insert(
+            e.id.to_owned(),
+            json!({"single": single, "vector": vector, "max_episode_steps": limit}),
+        );
     }
     std::fs::write(&out, serde_json::to_vec(&Value::Object(envs))?)
         .map_err(|e| format!("writing {out}: {e}"))?;

@@ -54,6 +54,20 @@ pub static ENVS: &[EnvEntry] = &[
         build_vec: |p, n| vector(lunar_lander::LunarLander::new(p, n)),
     },
     EnvEntry {
+        id: fetch_reach::ID,
+        summary: "move a kinematic 7-joint Fetch arm's gripper to a goal; sparse reward (goal env)",
+        params: fetch_reach::PARAMS,
+        build_single: |p| single(fetch_reach::FetchReach::new(p, 1)),
+        build_vec: |p, n| vector(fetch_reach::FetchReach::new(p, n)),
+    },
+    EnvEntry {
+        id: fetch_reach::ID_DENSE,
+        summary: "move a kinematic 7-joint Fetch arm's gripper to a goal; dense reward (goal env)",
+        params: fetch_reach::PARAMS_DENSE,
+        build_single: |p| single(fetch_reach::FetchReach::new_dense(p, 1)),
+        build_vec: |p, n| vector(fetch_reach::FetchReach::new_dense(p, n)),
+    },
+    EnvEntry {
         id: lunar_lander::ID_DISCRETE,
         summary: "land a rocket on a helipad firing nothing, the left, main or right engine \
                   (Discrete(4)) (rapier2d multibody)",
@@ -76,20 +90,6 @@ pub static ENVS: &[EnvEntry] = &[
         params: acrobot::PARAMS,
         build_single: |p| single(acrobot::Acrobot::new(p, 1)),
         build_vec: |p, n| vector(acrobot::Acrobot::new(p, n)),
-    },
-    EnvEntry {
-        id: fetch_reach::ID,
-        summary: "move a kinematic 7-joint Fetch arm's gripper to a goal; sparse reward (goal env)",
-        params: fetch_reach::PARAMS,
-        build_single: |p| single(fetch_reach::FetchReach::new(p, 1)),
-        build_vec: |p, n| vector(fetch_reach::FetchReach::new(p, n)),
-    },
-    EnvEntry {
-        id: fetch_reach::ID_DENSE,
-        summary: "move a kinematic 7-joint Fetch arm's gripper to a goal; dense reward (goal env)",
-        params: fetch_reach::PARAMS_DENSE,
-        build_single: |p| single(fetch_reach::FetchReach::new_dense(p, 1)),
-        build_vec: |p, n| vector(fetch_reach::FetchReach::new_dense(p, n)),
     },
 ];
 

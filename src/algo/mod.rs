@@ -57,6 +57,13 @@ impl Algo {
     /// Every algorithm, in the order listings show them.
     pub const ALL: [Algo; 4] = [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Ppo];
 
+    /// The kinds of action space it runs on, as ListAlgorithms names them.
+    pub fn action_spaces(self) -> &'static [&'static str] {
+        match self {
+            Algo::Ddpg | Algo::Td3 | Algo::Sac | Algo::Ppo => &["box"],
+        }
+    }
+
     /// The lowercase name used on the command line and in the API.
     pub fn name(self) -> &'static str {
         match self {

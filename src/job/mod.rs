@@ -102,6 +102,17 @@ pub struct Manager {
     shared: Arc<Shared>,
 }
 
+/// What Act answers: the action and the policy it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Action {
+    /// The action in the environment's units (a discrete space's: one value, the index).
+    pub values: Vec<f32>,
+    /// A discrete action space's action index.
+    pub index: Option<u32>,
+    /// Training step of the policy that answered.
+    pub policy_step: u64,
+}
+
 impl Manager {
     /// Opens the store in `data_dir` and resumes its jobs: RUNNING ones from their last
     /// checkpoint first, then PENDING ones, in submission order.
@@ -663,14 +674,22 @@ impl Manager {
         observation: &[f32],
         stochastic: bool,
         seed: u64,
-    ) -> Result<(Vec<f32>, u64), JobError> {
+    ) -> Result<Action, JobError> {
         let snapshot = self.policy(id, which)?;
         let mut rng = LearnRng::seed_from_u64(seed);
-        let action = snapshot
+        let values = snapshot
             .policy
             .act(observation, !stochastic, &mut rng)
             .map_err(|e| JobError::invalid("observation", e.to_string()))?;
-        Ok((action, snapshot.step))
+        let index = match snapshot.policy.action_space {
+            dojo_envs::ActionSpace::Discrete(_) => values.first().map(|&k| k as u32),
+            dojo_envs::ActionSpace::Box(_) => None,
+        };
+        Ok(Action {
+            values,
+            index,
+            policy_step: snapshot.step,
+        })
     }
 
     /// Follows a job's events from `from_episode` (after sequence `after_seq`) through its

@@ -626,6 +626,7 @@ pub fn algorithms() -> Vec<pb::Algorithm> {
         .map(|a| pb::Algorithm {
             name: a.name().to_owned(),
             summary: algo_summary(a).to_owned(),
+            action_spaces: a.action_spaces().iter().map(|k| (*k).to_owned()).collect(),
             defaults: Some(struct_from_json(&algo::default_hyperparams(a))),
             presets: dojo_envs::ENVS
                 .iter()

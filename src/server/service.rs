@@ -207,11 +207,12 @@ impl DojoService for Api {
         let id = job::parse_id(&r.job_id, "job_id").map_err(status)?;
         let which = convert::which(r.policy, "policy").map_err(status)?;
         let manager = self.manager.clone();
-        let (action, policy_step) =
+        let action =
             blocking(move || manager.act(id, which, &r.observation, r.stochastic, r.seed)).await?;
         Ok(Response::new(pb::ActResponse {
-            action,
-            policy_step,
+            action: action.values,
+            policy_step: action.policy_step,
+            index: action.index,
         }))
     }
 

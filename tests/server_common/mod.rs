@@ -106,6 +106,13 @@ pub fn text(s: &str) -> Value {
     }
 }
 
+/// A boolean Value.
+pub fn boolean(b: bool) -> Value {
+    Value {
+        kind: Some(Kind::BoolValue(b)),
+    }
+}
+
 /// A list of numbers Value.
 pub fn list(xs: &[f64]) -> Value {
     Value {

@@ -34,6 +34,9 @@ def test_every_rust_environment_is_registered():
         "dojo/LunarLanderContinuous-v3",
         "dojo/FetchReach-v4",
         "dojo/FetchReachDense-v4",
+        "dojo/LunarLander-v3",
+        "dojo/MountainCar-v0",
+        "dojo/Acrobot-v1",
     )
     for env_id in dojo_envs.ENV_IDS:
         assert env_id in gymnasium.registry
@@ -62,9 +65,33 @@ def test_spaces_are_float32_boxes_with_the_rust_bounds(env_id):
         list(env.observation_space.spaces.values())
         if isinstance(env.observation_space, gymnasium.spaces.Dict)
         else [env.observation_space]
-    ) + [env.action_space]
+    )
+    if not isinstance(env.action_space, gymnasium.spaces.Discrete):
+        spaces.append(env.action_space)
     for space in spaces:
         assert isinstance(space, gymnasium.spaces.Box) and space.dtype == np.float32
+
+
+def test_discrete_envs_have_gymnasium_discrete_action_spaces():
+    for env_id, n in [
+        ("dojo/LunarLander-v3", 4),
+        ("dojo/MountainCar-v0", 3),
+        ("dojo/Acrobot-v1", 3),
+    ]:
+        assert gymnasium.make(env_id).action_space == gymnasium.spaces.Discrete(n)
+    cartpole = gymnasium.make("dojo/CartPole-v1", continuous=False)
+    assert cartpole.action_space == gymnasium.spaces.Discrete(2)
+    cartpole.reset(seed=0)
+    cartpole.step(np.int64(1))
+    for bad in [2, -1, 0.5, np.float32(1.0), [1]]:
+        with pytest.raises(ValueError, match="Discrete"):
+            cartpole.step(bad)
+    venv = dojo_envs.make_vec("dojo/MountainCar-v0", 3)
+    assert venv.single_action_space == gymnasium.spaces.Discrete(3)
+    venv.reset(seed=0)
+    venv.step(np.array([0, 1, 2]))
+    with pytest.raises(ValueError, match="Discrete"):
+        venv.step(np.array([0, 1, 3]))
 
 
 def test_known_bounds_come_from_rust():

@@ -38,10 +38,28 @@ def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
+def limit_of(recording) -> dict:
+    """The time limit the Rust side recorded with, where it set one.
+
+    It is a keyword of both ``gymnasium.make`` (whose TimeLimit applies it) and ``make_vec``
+    (which passes it to the Rust env).
+    """
+    limit = recording["max_episode_steps"]
+    return {} if limit is None else {"max_episode_steps": limit}
+
+
+def action(env, recorded: np.ndarray):
+    """A recorded action as the env takes it: the float array, or a discrete space's integer."""
+    if isinstance(env.action_space, gymnasium.spaces.Discrete):
+        return int(recorded[0])
+    return recorded
+
+
 @pytest.mark.parametrize("env_id", dojo_envs.ENV_IDS)
 def test_single_env_replays_the_rust_trajectory(env_id, trajectories):
-    ref = trajectories[env_id.removeprefix("dojo/")]["single"]
-    env = gymnasium.make(env_id)
+    recording = trajectories[env_id.removeprefix("dojo/")]
+    ref = recording["single"]
+    env = gymnasium.make(env_id, **limit_of(recording))
     seed = ref["seed"]
     steps = 0
     for episode in ref["episodes"]:
@@ -50,7 +68,7 @@ def test_single_env_replays_the_rust_trajectory(env_id, trajectories):
         seed = None
         assert same_bits(flat(obs), f32(episode["reset_obs"]))
         for s in episode["steps"]:
-            obs, reward, terminated, truncated, _ = env.step(f32(s["a"]))
+            obs, reward, terminated, truncated, _ = env.step(action(env, f32(s["a"])))
             assert same_bits(flat(obs), f32(s["o"])), f"{env_id} step {steps}"
             assert same_bits(np.float64(reward), f64([s["r"]])[0]), f"{env_id} step {steps}"
             assert (terminated, truncated) == (s["term"], s["trunc"]), f"{env_id} step {steps}"
@@ -72,9 +90,10 @@ def test_recordings_cover_termination_and_truncation(trajectories):
 
 @pytest.mark.parametrize("env_id", dojo_envs.ENV_IDS)
 def test_vector_env_replays_the_rust_trajectory(env_id, trajectories):
-    ref = trajectories[env_id.removeprefix("dojo/")]["vector"]
+    recording = trajectories[env_id.removeprefix("dojo/")]
+    ref = recording["vector"]
     n = ref["num_envs"]
-    venv = dojo_envs.make_vec(env_id, n)
+    venv = dojo_envs.make_vec(env_id, n, **limit_of(recording))
     obs, _ = venv.reset(seed=ref["seed"])
     width = len(ref["reset_obs"]) // n
 
@@ -86,7 +105,10 @@ def test_vector_env_replays_the_rust_trajectory(env_id, trajectories):
     assert same_bits(rows(obs).ravel(), f32(ref["reset_obs"]))
     ended = 0
     for t, s in enumerate(ref["steps"]):
-        obs, rewards, terminated, truncated, infos = venv.step(f32(s["a"]).reshape(n, -1))
+        actions = f32(s["a"]).reshape(n, -1)
+        if isinstance(venv.single_action_space, gymnasium.spaces.Discrete):
+            actions = actions[:, 0].astype(np.int64)
+        obs, rewards, terminated, truncated, infos = venv.step(actions)
         assert same_bits(rows(obs).ravel(), f32(s["o"])), f"{env_id} step {t}"
         assert same_bits(rewards, f64(s["r"])), f"{env_id} step {t}"
         np.testing.assert_array_equal(terminated, s["term"])

@@ -32,15 +32,22 @@ SHAPES = {
     "dojo/LunarLanderContinuous-v3": (400, 600, 3),
     "dojo/FetchReach-v4": (272, 600, 3),
     "dojo/FetchReachDense-v4": (272, 600, 3),
+    "dojo/LunarLander-v3": (400, 600, 3),
+    "dojo/MountainCar-v0": (400, 600, 3),
+    "dojo/Acrobot-v1": (500, 500, 3),
 }
 # One frame per simulated step: Pendulum's dt is 0.05 s (Gymnasium says 30 fps for its
-# Pendulum, whose dt is also 0.05 s), CartPole's 0.02, LunarLander's 1/50, FetchReach's 0.04.
+# Pendulum, whose dt is also 0.05 s), CartPole's 0.02, LunarLander's 1/50, FetchReach's 0.04,
+# Acrobot's 0.2 (Gymnasium says 15). MountainCar has no time unit; it plays at Gymnasium's 30.
 FPS = {
     "dojo/Pendulum-v1": 20,
     "dojo/CartPole-v1": 50,
     "dojo/LunarLanderContinuous-v3": 50,
     "dojo/FetchReach-v4": 25,
     "dojo/FetchReachDense-v4": 25,
+    "dojo/LunarLander-v3": 50,
+    "dojo/MountainCar-v0": 30,
+    "dojo/Acrobot-v1": 5,
 }
 ROD = (204, 77, 77)
 ALLOWED_WARNINGS = re.compile(r"infinity|symmetric and normalized")
@@ -213,7 +220,7 @@ def test_vector_render_is_a_tuple_of_each_copys_picture(env_id):
         single.reset(seed=5 + i)
         np.testing.assert_array_equal(image, single.render())
     assert not np.array_equal(images[0], images[1]), "different seeds, different pictures"
-    venv.step(np.zeros(venv.action_space.shape, dtype=np.float32))
+    venv.step(venv.action_space.sample())
     assert all(not np.shares_memory(a, b) for a, b in zip(images, venv.render(), strict=True))
 
 
@@ -249,8 +256,10 @@ def test_pictures_are_the_server_gif_of_the_same_episode(env_id, server_gifs):
     env = gymnasium.make(env_id, render_mode="rgb_array", render_width=ref["width"])
     env.reset(seed=ref["seed"])
     images = [env.render()]
+    discrete = isinstance(env.action_space, gymnasium.spaces.Discrete)
     for bits in ref["actions"]:
-        env.step(np.asarray(bits, dtype=np.uint32).view(np.float32))
+        action = np.asarray(bits, dtype=np.uint32).view(np.float32)
+        env.step(int(action[0]) if discrete else action)
         images.append(env.render())
     assert gif.n_frames == len(images) == len(ref["actions"]) + 1
     for k, image in enumerate(images):

@@ -17,7 +17,9 @@ import dojo_envs
 
 
 def random_actions(venv, rng):
-    """Actions drawn from 1.2 times the action space, so clipping happens too."""
+    """Actions drawn from 1.2 times a box, so clipping happens too; any of a discrete space's."""
+    if isinstance(venv.single_action_space, gymnasium.spaces.Discrete):
+        return rng.integers(0, venv.single_action_space.n, size=venv.num_envs)
     high = venv.single_action_space.high
     return (rng.uniform(-1.2, 1.2, size=venv.action_space.shape) * high).astype(np.float32)
 

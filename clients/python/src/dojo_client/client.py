@@ -461,11 +461,14 @@ class Client:
         policy: str = "current",
         stochastic: bool = False,
         seed: int = 0,
-    ) -> list[float]:
+    ) -> list[float] | int:
         """The action the job's policy takes for one observation, in the environment's units.
 
-        `policy` is "current" (refreshed at every episode end) or "best"; `stochastic`
-        samples SAC's Gaussian (noise seeded by `seed`) instead of its deterministic action.
+        For a discrete action space it is the action's index, an `int` (what
+        ``gymnasium.Env.step`` takes there); otherwise a list of floats. `policy` is
+        "current" (refreshed at every episode end) or "best"; `stochastic` samples the
+        policy's distribution (SAC's, PPO's Gaussian, A2C's categorical; noise seeded by
+        `seed`) instead of its deterministic action.
         """
         obs = observation.tolist() if hasattr(observation, "tolist") else observation
         request = pb.ActRequest(
@@ -475,7 +478,10 @@ class Client:
             stochastic=stochastic,
             seed=seed,
         )
-        return list(self._call("Act", request).action)
+        response = self._call("Act", request)
+        if response.HasField("index"):
+            return response.index
+        return list(response.action)
 
     def export_policy(
         self, job_id: str, path: str | os.PathLike[str], *, policy: str = "current"

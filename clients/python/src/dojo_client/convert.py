@@ -326,7 +326,8 @@ def event(msg: pb.MetricEvent) -> Event:
 
 def space(msg: pb.Space) -> Space:
     """The Space for a proto Space."""
-    return Space(shape=list(msg.shape), low=list(msg.low), high=list(msg.high))
+    n = msg.n if msg.HasField("n") else None
+    return Space(shape=list(msg.shape), low=list(msg.low), high=list(msg.high), n=n)
 
 
 def parameter(msg: pb.Parameter) -> Parameter:

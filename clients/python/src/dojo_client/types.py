@@ -244,11 +244,21 @@ Event = Union[EpisodeEvent, EvaluationEvent, CheckpointEvent, StateChangeEvent, 
 
 @dataclass(frozen=True)
 class Space:
-    """A one-dimensional Box space; bounds may be +-inf."""
+    """A one-dimensional Box space (bounds may be +-inf), or Gymnasium's Discrete(n).
+
+    A discrete space has `n` set, shape ``[1]`` and bounds ``[0]``, ``[n - 1]``: its action
+    is one of the integers 0 to n - 1.
+    """
 
     shape: list[int]
     low: list[float]
     high: list[float]
+    n: int | None = None
+
+    @property
+    def discrete(self) -> bool:
+        """Whether this is a discrete space."""
+        return self.n is not None
 
 
 @dataclass(frozen=True)

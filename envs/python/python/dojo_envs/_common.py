@@ -19,7 +19,7 @@ RENDER_MODES = ("rgb_array",)
 #: environments: Pendulum 500x500, CartPole and LunarLander 600x400. The height follows the
 #: environment's view (FetchReach's side and top views: 600x272).
 DEFAULT_RENDER_WIDTH = 600
-_RENDER_WIDTHS = {"Pendulum-v1": 500}
+_RENDER_WIDTHS = {"Pendulum-v1": 500, "Acrobot-v1": 500}
 
 
 class RenderModeNotAvailable(ValueError, TypeError):
@@ -74,6 +74,28 @@ def check_seed(seed: Any) -> int | None:
 def box(low: np.ndarray, high: np.ndarray) -> spaces.Box:
     """A float32 Box with the Rust bounds."""
     return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def action_space(spec: dict[str, Any]) -> spaces.Space:
+    """Gymnasium's Discrete(n) for a discrete dojo space, else the float32 Box."""
+    if spec["action_n"] is not None:
+        return spaces.Discrete(spec["action_n"])
+    return box(spec["action_low"], spec["action_high"])
+
+
+def discrete_actions(actions: Any, shape: tuple[int, ...], n: int) -> np.ndarray:
+    """``actions`` as integers of ``shape`` (``()`` for one), checked as Discrete takes them.
+
+    Gymnasium's Discrete holds whole numbers of an integer type in ``[0, n)``.
+    """
+    a = np.asarray(actions)
+    if a.shape != shape:
+        raise ValueError(f"action has shape {a.shape}; Discrete({n}) actions have {shape}")
+    if not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"action {actions!r} is not an integer; the action space is Discrete({n})")
+    if ((a < 0) | (a >= n)).any():
+        raise ValueError(f"action {actions!r} is not one of 0 to {n - 1} of Discrete({n})")
+    return a
 
 
 def observation_space(spec: dict[str, Any]) -> spaces.Space:

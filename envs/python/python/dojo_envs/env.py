@@ -10,9 +10,10 @@ import numpy as np
 from dojo_envs import _core
 from dojo_envs._common import (
     RENDER_MODES,
-    box,
+    action_space,
     check_render_mode,
     check_seed,
+    discrete_actions,
     goal_views,
     observation_space,
     pick_render_width,
@@ -79,7 +80,8 @@ class DojoEnv(gymnasium.Env):
             "render_fps": render_fps(self._core.frame_dt()),
         }
         self.observation_space = observation_space(self._spec)
-        self.action_space = box(self._spec["action_low"], self._spec["action_high"])
+        self.action_space = action_space(self._spec)
+        self._discrete = self._spec["action_n"]
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -97,7 +99,15 @@ class DojoEnv(gymnasium.Env):
         return self._observation(obs), self._info()
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        """Applies ``action`` (clipped into the action space by the Rust env)."""
+        """Applies ``action``.
+
+        A box action is clipped into the space by the Rust env; a discrete one must be an
+        integer in ``[0, n)``.
+        """
+        if self._discrete is not None:
+            self._action[0] = discrete_actions(action, (), self._discrete)
+            obs, reward, terminated, truncated = self._core.step()
+            return self._observation(obs), reward, terminated, truncated, self._info()
         if np.shape(action) != self._action.shape:
             raise ValueError(
                 f"action has shape {np.shape(action)}; the action space has {self._action.shape}"

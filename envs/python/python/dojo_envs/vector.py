@@ -36,9 +36,10 @@ from gymnasium.vector.utils import batch_space
 from dojo_envs import _core
 from dojo_envs._common import (
     RENDER_MODES,
-    box,
+    action_space,
     check_render_mode,
     check_seed,
+    discrete_actions,
     goal_views,
     observation_space,
     pick_render_width,
@@ -86,7 +87,8 @@ class DojoVectorEnv(VectorEnv):
             "render_fps": render_fps(self._core.frame_dt()),
         }
         self.single_observation_space = observation_space(spec)
-        self.single_action_space = box(spec["action_low"], spec["action_high"])
+        self.single_action_space = action_space(spec)
+        self._discrete = spec["action_n"]
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._goal = spec["goal"]
@@ -141,12 +143,20 @@ class DojoVectorEnv(VectorEnv):
         return self._observations, dict(self._reset_info)
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Steps every copy with its row of ``actions`` (``[num_envs, act_dim]``)."""
-        if np.shape(actions) != self._actions.shape:
+        """Steps every copy with its row of ``actions``.
+
+        ``actions`` is ``[num_envs, act_dim]`` floats, or for a discrete space ``[num_envs]``
+        integers.
+        """
+        if self._discrete is not None:
+            indices = discrete_actions(actions, (self.num_envs,), self._discrete)
+            np.copyto(self._actions[:, 0], indices, casting="unsafe")
+        elif np.shape(actions) != self._actions.shape:
             raise ValueError(
                 f"actions have shape {np.shape(actions)}; expected {self._actions.shape}"
             )
-        np.copyto(self._actions, actions, casting="same_kind")
+        else:
+            np.copyto(self._actions, actions, casting="same_kind")
         infos = dict(self._step_info)
         if self._core.step():
             # In place (no allocation): the ended copies' rows, None for the others.
