@@ -50,9 +50,11 @@ def test_vector_env_is_a_gymnasium_vector_env(env_id):
 def test_same_step_autoreset_matches_gymnasium_sync_vector_env(env_id):
     """Bit for bit against SyncVectorEnv(SAME_STEP) over the single envs, infos included."""
     n = 4
-    venv = dojo_envs.make_vec(env_id, n)
+    # Acrobot's 500-step limit outlasts the 260 steps here under random play.
+    limit = {"max_episode_steps": 120} if env_id == "dojo/Acrobot-v1" else {}
+    venv = dojo_envs.make_vec(env_id, n, **limit)
     sync = SyncVectorEnv(
-        [lambda: gymnasium.make(env_id) for _ in range(n)],
+        [lambda: gymnasium.make(env_id, **limit) for _ in range(n)],
         autoreset_mode=AutoresetMode.SAME_STEP,
     )
     ours, _ = venv.reset(seed=5)
