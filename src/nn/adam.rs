@@ -263,7 +263,7 @@ impl Adam {
 
 /// `x`, or 0 if it is subnormal (see [`Adam::step`]); vectorises to a compare and a blend.
 #[inline(always)]
-fn flush_subnormal(x: f32) -> f32 {
+pub(super) fn flush_subnormal(x: f32) -> f32 {
     if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
 }
 

@@ -1,5 +1,5 @@
-//! Small dense networks on the CPU with explicit backward passes, Adam, initialisation and
-//! safetensors (de)serialisation.
+//! Small dense networks on the CPU with explicit backward passes, Adam and RMSprop,
+//! initialisation and safetensors (de)serialisation.
 //!
 //! Design choices:
 //! - One [`Mlp`] keeps all its parameters in one flat `Vec<f32>` with a same-shaped
@@ -75,6 +75,7 @@ mod init;
 mod kernel;
 mod mlp;
 mod precision;
+mod rmsprop;
 pub mod safetensors;
 mod simd;
 
@@ -87,6 +88,7 @@ pub use flat::{clip_grad_norm, clip_grad_norm_many, grad_norm, polyak_update};
 pub use init::{Init, orthogonal};
 pub use mlp::{Mlp, MlpCache, ParamsMut};
 pub use precision::Precision;
+pub use rmsprop::{Rmsprop, RmspropConfig};
 
 /// `len` deterministic values in [-1, 1), varied by `seed`: operands for the product tests.
 #[cfg(test)]
