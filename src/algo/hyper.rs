@@ -543,7 +543,10 @@ pub fn params<const N: usize>(pairs: [(&str, Value); N]) -> HyperParams {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{ddpg::DdpgConfig, ppo::PpoConfig, sac::SacConfig, td3::Td3Config};
+    use super::super::{
+        a2c::A2cConfig, ddpg::DdpgConfig, ppo::PpoConfig, reinforce::ReinforceConfig,
+        sac::SacConfig, td3::Td3Config,
+    };
     use super::*;
     use serde_json::json;
 
@@ -566,6 +569,8 @@ mod tests {
         every_field_is_declared::<Td3Config>();
         every_field_is_declared::<SacConfig>();
         every_field_is_declared::<PpoConfig>();
+        every_field_is_declared::<A2cConfig>();
+        every_field_is_declared::<ReinforceConfig>();
     }
 
     fn error<C: Config>(overrides: &[(&str, Value)]) -> String {

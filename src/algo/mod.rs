@@ -8,11 +8,17 @@
 //!   (the handbook's "SAC2").
 //! - [`ppo`]: PPO (Schulman et al. 2017), clipped objective or adaptive KL penalty, GAE, on
 //!   vectorised environments.
+//! - [`a2c`]: A2C (Mnih et al. 2016) for discrete actions, RMSprop or Adam, n-step returns on
+//!   vectorised environments; A3C as `workers = N` threads sharing the global weights.
+//! - [`reinforce`]: Monte-Carlo policy gradient (Williams 1992) for discrete actions, with an
+//!   optional learned baseline.
 //!
 //! A learner advances in small units ([`Learner::step`]: one environment step plus the gradient
 //! updates due after it), so the job runner can stop, checkpoint and report between units.
 //! Metrics go out through a [`MetricsSink`]; learners know nothing about jobs or gRPC.
 
+pub mod a2c;
+pub mod categorical;
 pub mod ddpg;
 mod error;
 pub mod hyper;
@@ -21,9 +27,11 @@ mod metrics;
 pub mod noise;
 pub mod normalize;
 mod off_policy;
+mod on_policy;
 mod onnx_export;
 pub mod policy;
 pub mod ppo;
+pub mod reinforce;
 pub mod sac;
 pub mod td3;
 
@@ -51,11 +59,22 @@ pub enum Algo {
     Sac,
     /// Proximal Policy Optimization.
     Ppo,
+    /// Advantage Actor-Critic (A3C with `workers` > 1), discrete actions.
+    A2c,
+    /// Monte-Carlo policy gradient, discrete actions.
+    Reinforce,
 }
 
 impl Algo {
     /// Every algorithm, in the order listings show them.
-    pub const ALL: [Algo; 4] = [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Ppo];
+    pub const ALL: [Algo; 6] = [
+        Algo::Ddpg,
+        Algo::Td3,
+        Algo::Sac,
+        Algo::Ppo,
+        Algo::A2c,
+        Algo::Reinforce,
+    ];
 
     /// The lowercase name used on the command line and in the API.
     pub fn name(self) -> &'static str {
@@ -64,6 +83,8 @@ impl Algo {
             Algo::Td3 => "td3",
             Algo::Sac => "sac",
             Algo::Ppo => "ppo",
+            Algo::A2c => "a2c",
+            Algo::Reinforce => "reinforce",
         }
     }
 }
@@ -198,6 +219,8 @@ pub fn changeable_hyperparameters(algo: Algo) -> &'static [&'static str] {
         Algo::Td3 => td3::Td3Config::CHANGEABLE,
         Algo::Sac => sac::SacConfig::CHANGEABLE,
         Algo::Ppo => ppo::PpoConfig::CHANGEABLE,
+        Algo::A2c => a2c::A2cConfig::CHANGEABLE,
+        Algo::Reinforce => reinforce::ReinforceConfig::CHANGEABLE,
     }
 }
 
@@ -225,6 +248,8 @@ pub fn check_update(
         Algo::Td3 => run::<td3::Td3Config>(spec, changes),
         Algo::Sac => run::<sac::SacConfig>(spec, changes),
         Algo::Ppo => run::<ppo::PpoConfig>(spec, changes),
+        Algo::A2c => run::<a2c::A2cConfig>(spec, changes),
+        Algo::Reinforce => run::<reinforce::ReinforceConfig>(spec, changes),
     }
 }
 
@@ -235,6 +260,8 @@ pub fn build(spec: LearnerSpec) -> Result<Box<dyn Learner>, LearnError> {
         Algo::Td3 => Box::new(td3::Td3::new(spec)?),
         Algo::Sac => Box::new(sac::Sac::new(spec)?),
         Algo::Ppo => Box::new(ppo::Ppo::new(spec)?),
+        Algo::A2c => Box::new(a2c::A2c::new(spec)?),
+        Algo::Reinforce => Box::new(reinforce::Reinforce::new(spec)?),
     })
 }
 
@@ -246,6 +273,8 @@ pub fn restore(bytes: &[u8]) -> Result<Box<dyn Learner>, LearnError> {
         Algo::Ddpg | Algo::Td3 => Box::new(td3::Td3::restore(spec, &state)?),
         Algo::Sac => Box::new(sac::Sac::restore(spec, &state)?),
         Algo::Ppo => Box::new(ppo::Ppo::restore(spec, &state)?),
+        Algo::A2c => Box::new(a2c::A2c::restore(spec, &state)?),
+        Algo::Reinforce => Box::new(reinforce::Reinforce::restore(spec, &state)?),
     })
 }
 
@@ -259,6 +288,8 @@ pub fn shaping_hyperparameters(algo: Algo, replay_buffer: bool) -> Vec<&'static 
         Algo::Td3 => td3::Td3Config::SHAPING,
         Algo::Sac => sac::SacConfig::SHAPING,
         Algo::Ppo => ppo::PpoConfig::SHAPING,
+        Algo::A2c => a2c::A2cConfig::SHAPING,
+        Algo::Reinforce => reinforce::ReinforceConfig::SHAPING,
     }
     .to_vec();
     if replay_buffer {
@@ -285,8 +316,11 @@ pub fn check_init_from(
             source.algo, spec.algo
         ));
     }
-    if replay_buffer && spec.algo == Algo::Ppo {
-        return refuse("ppo has no replay buffer to take; leave replay_buffer unset".into());
+    if replay_buffer && matches!(spec.algo, Algo::Ppo | Algo::A2c | Algo::Reinforce) {
+        return refuse(format!(
+            "{} has no replay buffer to take; leave replay_buffer unset",
+            spec.algo
+        ));
     }
     let (from, to) = (
         dojo_envs::spec(&source.env_id, &source.env_params)?,
@@ -362,6 +396,16 @@ pub fn init_from(
             learner.inherit(&state)?;
             Box::new(learner)
         }
+        Algo::A2c => {
+            let mut learner = a2c::A2c::new(spec)?;
+            learner.inherit(&state)?;
+            Box::new(learner)
+        }
+        Algo::Reinforce => {
+            let mut learner = reinforce::Reinforce::new(spec)?;
+            learner.inherit(&state)?;
+            Box::new(learner)
+        }
     })
 }
 
@@ -372,6 +416,8 @@ pub fn default_hyperparams(algo: Algo) -> serde_json::Value {
         Algo::Td3 => serde_json::to_value(td3::Td3Config::default()),
         Algo::Sac => serde_json::to_value(sac::SacConfig::default()),
         Algo::Ppo => serde_json::to_value(ppo::PpoConfig::default()),
+        Algo::A2c => serde_json::to_value(a2c::A2cConfig::default()),
+        Algo::Reinforce => serde_json::to_value(reinforce::ReinforceConfig::default()),
     };
     value.unwrap_or_default()
 }
@@ -387,6 +433,8 @@ pub fn check_hyperparameter_names<'n>(
         Algo::Td3 => hyper::check_names::<td3::Td3Config>(names),
         Algo::Sac => hyper::check_names::<sac::SacConfig>(names),
         Algo::Ppo => hyper::check_names::<ppo::PpoConfig>(names),
+        Algo::A2c => hyper::check_names::<a2c::A2cConfig>(names),
+        Algo::Reinforce => hyper::check_names::<reinforce::ReinforceConfig>(names),
     }
 }
 
@@ -398,6 +446,8 @@ pub fn preset(algo: Algo, env_id: &str) -> HyperParams {
         Algo::Td3 => td3::Td3Config::preset(env_id),
         Algo::Sac => sac::SacConfig::preset(env_id),
         Algo::Ppo => ppo::PpoConfig::preset(env_id),
+        Algo::A2c => a2c::A2cConfig::preset(env_id),
+        Algo::Reinforce => reinforce::ReinforceConfig::preset(env_id),
     }
 }
 
@@ -419,7 +469,10 @@ pub struct Resolved {
 /// Checks a spec (environment, parameters, hyperparameters) without allocating the learner.
 pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
     let env = dojo_envs::spec(&spec.env_id, &spec.env_params)?;
-    box_actions(spec.algo, &env)?;
+    // The categorical learners refuse box spaces in their own arms below.
+    if !matches!(spec.algo, Algo::A2c | Algo::Reinforce) {
+        box_actions(spec.algo, &env)?;
+    }
     let (d, a) = (env.observation_space.dim(), env.action_space.dim());
     // The replay buffer, and the hindsight index beside it on goal environments.
     let replay = |n: usize, n_sampled_goal: u32| {
@@ -458,6 +511,24 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
             let model = ppo::Ppo::model_bytes(&c, d, a);
             let flops = ppo::Ppo::update_flops(&c, d, a);
             (serde_json::to_value(c), buffer as u64, model, flops)
+        }
+        Algo::A2c => {
+            let c: a2c::A2cConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            let n = on_policy::discrete_actions("a2c", &env)?;
+            let one = crate::buffer::RolloutBuffer::bytes_for(c.n_steps, c.n_envs, d, 1);
+            let buffer = c.workers as u64 * one as u64;
+            let model = a2c::A2c::model_bytes(&c, d, n);
+            let flops = a2c::A2c::update_flops(&c, d, n);
+            (serde_json::to_value(c), buffer, model, flops)
+        }
+        Algo::Reinforce => {
+            let c: reinforce::ReinforceConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            let n = on_policy::discrete_actions("reinforce", &env)?;
+            let limit = reinforce::Reinforce::episode_limit(&env)?;
+            let buffer = reinforce::Reinforce::buffer_bytes(&c, d, limit);
+            let model = reinforce::Reinforce::model_bytes(&c, d, n, limit);
+            let flops = reinforce::Reinforce::update_flops(&c, d, n, limit);
+            (serde_json::to_value(c), buffer, model, flops)
         }
     };
     Ok(Resolved {

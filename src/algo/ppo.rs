@@ -64,7 +64,8 @@ pub enum ActivationFn {
 }
 
 impl ActivationFn {
-    fn nn(self) -> Activation {
+    /// The layers' activation (A2C and REINFORCE share this option).
+    pub(crate) fn nn(self) -> Activation {
         match self {
             ActivationFn::Tanh => Activation::Tanh,
             ActivationFn::Relu => Activation::Relu,

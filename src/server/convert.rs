@@ -616,6 +616,15 @@ fn algo_summary(a: Algo) -> &'static str {
             "Proximal Policy Optimization (Schulman et al. 2017): clipped objective or adaptive \
              KL penalty, GAE, minibatch epochs over vectorised rollouts"
         }
+        Algo::A2c => {
+            "Advantage Actor-Critic (Mnih et al. 2016) for discrete actions: n-step returns over \
+             vectorised rollouts, one RMSprop (or Adam) step per rollout; workers > 1 is A3C, \
+             asynchronous threads sharing the weights (not bit-reproducible)"
+        }
+        Algo::Reinforce => {
+            "REINFORCE (Williams 1992) for discrete actions: Monte-Carlo policy gradient over \
+             whole episodes, optional learned state-value baseline"
+        }
     }
 }
 

@@ -195,10 +195,12 @@ impl RunPlan {
         let whole = |name: &str| config.get(name).and_then(serde_json::Value::as_u64);
         let mut hyperparams = HyperParams::new();
         let budget = match cell.algo {
-            Algo::Ppo => match (whole("n_steps"), whole("n_envs")) {
+            Algo::Ppo | Algo::A2c => match (whole("n_steps"), whole("n_envs")) {
                 (Some(n_steps), Some(n_envs)) => n_steps * n_envs,
-                _ => return Err(ZooError::Config("PPO's n_steps and n_envs".to_owned())),
+                _ => return Err(ZooError::Config("n_steps and n_envs".to_owned())),
             },
+            // Whole episodes: one unit, however long its episodes are.
+            Algo::Reinforce => 1,
             Algo::Sac | Algo::Td3 | Algo::Ddpg => {
                 const QUICK: u64 = 2_000;
                 hyperparams.insert("learning_starts".into(), (QUICK * 3 / 4).into());

@@ -1,0 +1,171 @@
+//! What the discrete on-policy learners (REINFORCE, A2C) share around their losses: the episode
+//! statistics a checkpoint carries, the refusal of action spaces they cannot act in, their
+//! deterministic evaluation, and the hex form of environment state in checkpoint metadata.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use dojo_envs::{EnvSpec, ResetOptions, make};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::metrics::{EpisodeMetrics, EvalMetrics};
+use super::noise::LearnRng;
+use super::normalize::ObsNormalizer;
+use super::{Interrupt, LearnError, LearnerSpec};
+
+/// Episode counters and the running statistics reported with each finished episode.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeLog {
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Returns of the last 100 episodes.
+    pub recent_returns: VecDeque<f64>,
+    /// Best episode return so far; `None` before the first episode (JSON has no -inf).
+    pub best_return: Option<f64>,
+}
+
+impl EpisodeLog {
+    /// Counts a finished episode and returns its metrics (throughput and losses left empty for
+    /// the caller, who knows them only after the unit's update).
+    pub fn finish(
+        &mut self,
+        total_steps: u64,
+        episode_return: f64,
+        length: u32,
+        success: Option<bool>,
+    ) -> EpisodeMetrics {
+        self.episodes += 1;
+        if self.recent_returns.len() == 100 {
+            self.recent_returns.pop_front();
+        }
+        self.recent_returns.push_back(episode_return);
+        let best = self
+            .best_return
+            .map_or(episode_return, |b| b.max(episode_return));
+        self.best_return = Some(best);
+        EpisodeMetrics {
+            episode: self.episodes,
+            total_steps,
+            episode_return,
+            length,
+            mean_100: self.recent_returns.iter().sum::<f64>() / self.recent_returns.len() as f64,
+            best_return: best,
+            success,
+            steps_per_sec: 0.0,
+            losses: BTreeMap::new(),
+        }
+    }
+}
+
+/// The number of actions of `env`'s discrete action space; a box space is
+/// [`LearnError::Incompatible`], since a categorical policy cannot act in it.
+pub fn discrete_actions(algo: &'static str, env: &EnvSpec) -> Result<usize, LearnError> {
+    match env.action_space.as_discrete() {
+        Some(d) if d.n >= 1 => Ok(d.n),
+        _ => Err(LearnError::Incompatible {
+            algo,
+            env: env.id.to_string(),
+            reason: format!(
+                "{algo} has a categorical policy for discrete action spaces, and this \
+                 environment's actions are a box (use ppo, sac or td3 there, or the environment's \
+                 discrete form, e.g. CartPole-v1 with continuous = false)"
+            ),
+        }),
+    }
+}
+
+/// Runs deterministic evaluation episodes of a discrete `policy` (observation as the network
+/// sees it -> action index) on a fresh environment, abandoned between two steps once
+/// `interrupt` is due. Episode seeds come from `seed` as in the continuous learners'
+/// evaluation, so the same seed gives the same starts.
+pub fn evaluate(
+    spec: &LearnerSpec,
+    total_steps: u64,
+    episodes: u32,
+    seed: u64,
+    normalizer: Option<&ObsNormalizer>,
+    interrupt: &Interrupt,
+    mut policy: impl FnMut(&[f32]) -> usize,
+) -> Result<EvalMetrics, LearnError> {
+    let mut env = make(&spec.env_id, &spec.env_params)?;
+    let d = env.spec().observation_space.dim();
+    let mut seeds = LearnRng::seed_from_u64(seed);
+    let (mut obs, mut seen) = (vec![0.0; d], vec![0.0; d]);
+    let (mut returns, mut steps) = (Vec::with_capacity(episodes as usize), 0u64);
+    for _ in 0..episodes {
+        obs.copy_from_slice(env.reset(Some(seeds.next_u64()), &ResetOptions::default())?);
+        let mut ret = 0.0;
+        loop {
+            interrupt.check()?;
+            match normalizer {
+                Some(norm) => norm.normalize(&obs, &mut seen),
+                None => seen.copy_from_slice(&obs),
+            }
+            let action = policy(&seen) as f32;
+            let step = env.step(&[action])?;
+            steps += 1;
+            ret += step.reward;
+            obs.copy_from_slice(step.observation);
+            if step.done() {
+                break;
+            }
+        }
+        returns.push(ret);
+    }
+    Ok(EvalMetrics::from_episodes(
+        total_steps,
+        &returns,
+        steps,
+        None,
+    ))
+}
+
+/// Bytes as lowercase hex, for environment state in a checkpoint's JSON metadata.
+pub fn hex_encode(bytes: &[u8]) -> String {
+    const DIGITS: &[u8; 16] = b"0123456789abcdef";
+    let mut s = String::with_capacity(2 * bytes.len());
+    for &b in bytes {
+        s.push(char::from(DIGITS[usize::from(b >> 4)]));
+        s.push(char::from(DIGITS[usize::from(b & 15)]));
+    }
+    s
+}
+
+/// The inverse of [`hex_encode`]; malformed text is a checkpoint error.
+pub fn hex_decode(text: &str) -> Result<Vec<u8>, LearnError> {
+    let bad = || LearnError::bad_checkpoint("env_state is not hex");
+    if !text.len().is_multiple_of(2) {
+        return Err(bad());
+    }
+    text.as_bytes()
+        .chunks_exact(2)
+        .map(|pair| {
+            let digit = |c: u8| char::from(c).to_digit(16).ok_or_else(bad);
+            Ok((digit(pair[0])? * 16 + digit(pair[1])?) as u8)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hex_round_trips_and_refuses_junk() {
+        let bytes = [0u8, 1, 0xab, 0xff];
+        assert_eq!(hex_encode(&bytes), "0001abff");
+        assert_eq!(hex_decode("0001abff").expect("hex"), bytes);
+        assert!(hex_decode("abc").is_err() && hex_decode("zz").is_err());
+    }
+
+    #[test]
+    fn the_log_keeps_a_hundred_returns_and_the_best() {
+        let mut log = EpisodeLog::default();
+        for r in 0..150 {
+            log.finish(r, f64::from(r as u32), 1, None);
+        }
+        let last = log.finish(151, -5.0, 1, None);
+        assert_eq!((last.episode, log.recent_returns.len()), (151, 100));
+        assert_eq!(last.best_return, 149.0);
+    }
+}
