@@ -1,6 +1,8 @@
 //! Finite-difference checks of every loss gradient the learners use: the critic (and SAC2's
 //! value) regression, the deterministic actor through a critic, SAC's policy loss through the
-//! squashed Gaussian and twin critics, and the temperature loss.
+//! squashed Gaussian and twin critics, the temperature loss, the categorical policy gradient
+//! (REINFORCE, without and with its baseline) and A2C's combined loss; and RMSprop's step
+//! against PyTorch's formula computed by hand.
 //!
 //! The checker (kink-aware central differences, 2-norm relative error below 1e-2) is shared with
 //! `ppo_losses.rs` in `gradcheck_common`.
@@ -16,14 +18,19 @@
 //! the gradient (forward and backward through each bf16 layer, stated per test). Where this
 //! CPU lacks AMX-BF16 they print `SKIPPED <name>: <reason>` and pass, naming what did not run.
 
+use dojo::algo::a2c::{A2cConfig, a2c_loss_backward, policy_network, value_network};
+use dojo::algo::categorical::{PgScratch, policy_gradient_backward};
 use dojo::algo::noise::LearnRng;
 use dojo::algo::policy::{
     SquashedSample, concat_rows, deterministic_actor, gaussian_actor, q_network,
 };
+use dojo::algo::ppo::value_loss_backward;
 use dojo::algo::sac::{ActorScratch, sac_actor_backward, temperature_loss};
 use dojo::algo::td3::{actor_loss_backward, critic_mse_backward};
+use dojo::buffer::RolloutBatch;
 use dojo::nn::{Mlp, MlpCache, Precision, detect_amx};
-use rand::SeedableRng;
+use dojo::nn::{Rmsprop, RmspropConfig};
+use rand::{RngExt, SeedableRng};
 
 mod gradcheck_common;
 use gradcheck_common::{H, numeric_grad, rel_error, uniform};
@@ -339,4 +346,185 @@ fn concat_rows_interleaves() {
     let mut out = vec![0.0; 6];
     concat_rows(&[1.0, 2.0, 3.0, 4.0], 2, &[9.0, 8.0], 1, 2, &mut out);
     assert_eq!(out, [1.0, 2.0, 9.0, 3.0, 4.0, 8.0]);
+}
+
+/// Actions of the categorical checks.
+const N: usize = 3;
+
+/// Small tanh networks with PyTorch's initialisation (SB3's 0.01 output gain would make the
+/// logits, and so the gradient, nearly zero), and a batch of random transitions.
+fn categorical_setup(rng: &mut LearnRng) -> (Mlp, Mlp, RolloutBatch) {
+    let config = A2cConfig {
+        net_arch: ARCH.to_vec(),
+        ortho_init: false,
+        ..A2cConfig::default()
+    };
+    let policy = policy_network(D, N, &config, rng).unwrap();
+    let value = value_network(D, &config, rng).unwrap();
+    let mut batch = RolloutBatch::with_capacity(B, D, 1);
+    batch.observations = uniform(rng, B * D, 1.0);
+    batch.actions = (0..B).map(|_| rng.random_range(0..N) as f32).collect();
+    batch.advantages = uniform(rng, B, 1.0);
+    batch.returns = uniform(rng, B, 2.0);
+    batch.len = B;
+    (policy, value, batch)
+}
+
+/// `-mean(A log pi(a|s)) - ent_coef * mean(H)` and its gradient, with `A` the return (plain
+/// REINFORCE), at two entropy coefficients.
+#[test]
+fn reinforce_policy_gradient() {
+    let mut rng = rng();
+    let (mut policy, _, batch) = categorical_setup(&mut rng);
+    for ent_coef in [0.0, 0.05] {
+        let mut cache = MlpCache::new(&policy, B);
+        let mut scratch = PgScratch::new(B, N);
+        policy_gradient_backward(&mut policy, &mut cache, &batch, N, ent_coef, &mut scratch);
+        let analytic = policy.grads().to_vec();
+        let numeric = numeric_grad(&policy, |net| {
+            let mut p = net.clone();
+            let mut cache = MlpCache::new(&p, B);
+            let mut scratch = PgScratch::new(B, N);
+            policy_gradient_backward(&mut p, &mut cache, &batch, N, ent_coef, &mut scratch).loss
+        });
+        let err = rel_error(
+            &format!("REINFORCE (ent_coef {ent_coef})"),
+            &analytic,
+            &numeric,
+        );
+        assert!(err < 1e-2, "REINFORCE gradient off by {err:.2e}");
+    }
+}
+
+/// REINFORCE with baseline: the policy's gradient with `A = G - V(s)` (V held constant, as
+/// the algorithm detaches it) and the baseline's gradient of `vf_coef * mean((G - V)^2)`.
+#[test]
+fn reinforce_with_baseline_gradient() {
+    let mut rng = rng();
+    let (mut policy, mut value, mut batch) = categorical_setup(&mut rng);
+    let vf_coef = 0.5;
+    let mut value_cache = MlpCache::new(&value, B);
+    value_loss_backward(
+        &mut value,
+        &mut value_cache,
+        &batch,
+        None,
+        vf_coef,
+        &mut [0.0; B],
+    );
+    let baseline = value_cache.output()[..B].to_vec();
+    for ((adv, g), v) in batch
+        .advantages
+        .iter_mut()
+        .zip(&batch.returns)
+        .zip(&baseline)
+    {
+        *adv = g - v;
+    }
+    let analytic_value = value.grads().to_vec();
+    let numeric_value = numeric_grad(&value, |net| {
+        let mut v = net.clone();
+        let mut cache = MlpCache::new(&v, B);
+        f64::from(vf_coef)
+            * value_loss_backward(&mut v, &mut cache, &batch, None, vf_coef, &mut [0.0; B])
+    });
+    let err = rel_error("REINFORCE baseline", &analytic_value, &numeric_value);
+    assert!(err < 1e-2, "baseline gradient off by {err:.2e}");
+
+    let mut cache = MlpCache::new(&policy, B);
+    let mut scratch = PgScratch::new(B, N);
+    policy_gradient_backward(&mut policy, &mut cache, &batch, N, 0.01, &mut scratch);
+    let analytic = policy.grads().to_vec();
+    let numeric = numeric_grad(&policy, |net| {
+        let mut p = net.clone();
+        let mut cache = MlpCache::new(&p, B);
+        let mut scratch = PgScratch::new(B, N);
+        policy_gradient_backward(&mut p, &mut cache, &batch, N, 0.01, &mut scratch).loss
+    });
+    let err = rel_error("REINFORCE with baseline", &analytic, &numeric);
+    assert!(
+        err < 1e-2,
+        "REINFORCE-with-baseline gradient off by {err:.2e}"
+    );
+}
+
+/// A2C's loss `policy + ent_coef * entropy loss + vf_coef * value`, differentiated in both
+/// networks' parameters at once.
+#[test]
+fn a2c_combined_loss_gradient() {
+    let mut rng = rng();
+    let (mut policy, mut value, batch) = categorical_setup(&mut rng);
+    let (ent_coef, vf_coef) = (0.05, 0.5);
+    let loss = |p: &mut Mlp, v: &mut Mlp| {
+        let (mut pc, mut vc) = (MlpCache::new(p, B), MlpCache::new(v, B));
+        let mut scratch = PgScratch::new(B, N);
+        let l = a2c_loss_backward(
+            p,
+            v,
+            &mut pc,
+            &mut vc,
+            &batch,
+            N,
+            ent_coef,
+            vf_coef,
+            &mut scratch,
+            &mut [0.0; B],
+        );
+        let by_parts = l.pg.policy_loss - f64::from(ent_coef) * l.pg.entropy
+            + f64::from(vf_coef) * l.value_loss;
+        assert!((l.loss - by_parts).abs() < 1e-9, "{l:?}");
+        l.loss
+    };
+    loss(&mut policy, &mut value);
+    let mut analytic = policy.grads().to_vec();
+    analytic.extend_from_slice(value.grads());
+    let mut numeric = numeric_grad(&policy, |net| loss(&mut net.clone(), &mut value.clone()));
+    numeric.extend(numeric_grad(&value, |net| {
+        loss(&mut policy.clone(), &mut net.clone())
+    }));
+    let err = rel_error("A2C combined loss", &analytic, &numeric);
+    assert!(err < 1e-2, "A2C loss gradient off by {err:.2e}");
+}
+
+/// Three steps against PyTorch's `torch.optim.RMSprop` formula (no momentum, not centred) by
+/// hand in f64: `v = alpha v + (1 - alpha) g^2`, `p -= lr g / (sqrt(v) + eps)`.
+#[test]
+fn rmsprop_step_matches_pytorch() {
+    let (lr, alpha, eps) = (0.01f64, 0.99f64, 1e-5f64);
+    let config = RmspropConfig {
+        learning_rate: lr as f32,
+        alpha: alpha as f32,
+        eps: eps as f32,
+    };
+    let mut opt = Rmsprop::new(3, config);
+    let mut p = [1.0f32, -2.0, 0.5];
+    let grads = [[0.5f32, -1.0, 0.0], [-0.25, 2.0, 1e-3], [0.1, 0.1, -0.3]];
+    let (mut want, mut v) = ([1.0f64, -2.0, 0.5], [0.0f64; 3]);
+    for g in &grads {
+        opt.step(&mut p, g);
+        for i in 0..3 {
+            let g = f64::from(g[i]);
+            v[i] = alpha * v[i] + (1.0 - alpha) * g * g;
+            want[i] -= lr * g / (v[i].sqrt() + eps);
+        }
+        for i in 0..3 {
+            assert!(
+                (f64::from(p[i]) - want[i]).abs() < 1e-6,
+                "param {i}: {} vs {}",
+                p[i],
+                want[i]
+            );
+        }
+    }
+    // Step 1 by hand for p[0]: v = 0.01 * 0.25, p = 1 - 0.01 * 0.5 / (0.05 + 1e-5).
+    let first = 1.0 - 0.01 * 0.5 / (0.0025f64.sqrt() + 1e-5);
+    let mut check = Rmsprop::new(1, config);
+    let mut q = [1.0f32];
+    check.step(&mut q, &[0.5]);
+    assert!(
+        (f64::from(q[0]) - first).abs() < 1e-7,
+        "{} vs {first}",
+        q[0]
+    );
+    assert_eq!(opt.steps(), 3);
 }
