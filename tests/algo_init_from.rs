@@ -16,6 +16,19 @@ fn params(pairs: &[(&str, Value)]) -> HyperParams {
 
 /// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 2 x 128 steps).
 fn spec(algo: Algo) -> LearnerSpec {
+    if matches!(algo, Algo::A2c | Algo::Reinforce) {
+        // The categorical learners on Gymnasium's discrete CartPole.
+        let mut env_params = Params::new();
+        env_params.insert("continuous".into(), dojo_envs::ParamValue::Bool(false));
+        return LearnerSpec {
+            algo,
+            env_id: "CartPole-v1".into(),
+            env_params,
+            hyperparams: params(&[("net_arch", json!([32, 32]))]),
+            seed: 5,
+            total_steps: 1000,
+        };
+    }
     let mut hyperparams = params(&[("net_arch", json!([32, 32])), ("batch_size", json!(32))]);
     match algo {
         Algo::Ppo => hyperparams.extend(params(&[("n_steps", json!(128)), ("n_envs", json!(2))])),
@@ -45,7 +58,18 @@ fn forked(algo: Algo) -> LearnerSpec {
 
 /// Deterministic actions on a few fixed observations, as bits.
 fn actions(learner: &dyn Learner) -> Vec<u32> {
-    [[1.0, 0.0, 0.0], [0.0, 1.0, -2.0], [-0.6, -0.8, 5.0]]
+    let pendulum = [[1.0, 0.0, 0.0], [0.0, 1.0, -2.0], [-0.6, -0.8, 5.0]];
+    let cartpole = [
+        [0.0, 0.1, 0.02, -0.3],
+        [0.5, -1.0, -0.1, 0.8],
+        [-1.0, 0.0, 0.15, 1.5],
+    ];
+    let observations: Vec<&[f32]> = if learner.spec().env_id == "CartPole-v1" {
+        cartpole.iter().map(|o| &o[..]).collect()
+    } else {
+        pendulum.iter().map(|o| &o[..]).collect()
+    };
+    observations
         .iter()
         .flat_map(|obs| learner.act(obs, true).expect("act"))
         .map(f32::to_bits)

@@ -16,6 +16,9 @@ fn params(pairs: &[(&str, Value)]) -> HyperParams {
 
 /// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 4 x 128 steps).
 fn spec(algo: Algo) -> LearnerSpec {
+    if matches!(algo, Algo::A2c | Algo::Reinforce) {
+        return discrete_spec(algo);
+    }
     let mut hyperparams = params(&[("net_arch", json!([32, 32])), ("batch_size", json!(32))]);
     match algo {
         Algo::Ppo => hyperparams.extend(params(&[
@@ -44,9 +47,32 @@ fn spec(algo: Algo) -> LearnerSpec {
     }
 }
 
+/// The categorical learners on Gymnasium's discrete CartPole (A2C: the zoo's 8 x 5 rollouts).
+fn discrete_spec(algo: Algo) -> LearnerSpec {
+    let mut env_params = Params::new();
+    env_params.insert("continuous".into(), dojo_envs::ParamValue::Bool(false));
+    LearnerSpec {
+        algo,
+        env_id: "CartPole-v1".into(),
+        env_params,
+        hyperparams: params(&[
+            ("net_arch", json!([32, 32])),
+            ("learning_rate", json!(1e-3)),
+        ]),
+        seed: 5,
+        total_steps: 1600,
+    }
+}
+
 /// A change of every kind each algorithm allows.
 fn changes(algo: Algo) -> HyperParams {
     match algo {
+        Algo::A2c | Algo::Reinforce => params(&[
+            ("learning_rate", json!("lin_5e-4")),
+            ("ent_coef", json!(0.01)),
+            ("vf_coef", json!(0.25)),
+            ("max_grad_norm", json!(0.3)),
+        ]),
         Algo::Ppo => params(&[
             ("learning_rate", json!("lin_5e-4")),
             ("clip_range", json!(0.1)),

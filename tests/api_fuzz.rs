@@ -678,6 +678,9 @@ enum Rule {
 
 const GOAL_STRATEGIES: &[&str] = &["future", "final", "episode"];
 
+/// The algorithms whose hyperparameter rules and costs this model has.
+const MODELLED_ALGOS: &[&str] = &["ddpg", "td3", "sac", "ppo"];
+
 /// The rule of `name` for `algo`, and the part of its range a small job keeps to.
 fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
     use Rule::*;
@@ -4165,6 +4168,9 @@ async fn catalog(grpc: &Grpc<Channel>) -> Catalog {
         .expect("ListAlgorithms")
         .algorithms
         .into_iter()
+        // Only the algorithms this model knows the rules of; the discrete learners (a2c,
+        // reinforce) are not modelled yet, so the fuzzer starts no jobs of them.
+        .filter(|a| MODELLED_ALGOS.contains(&a.name.as_str()))
         .map(|a| AlgoInfo {
             name: a.name,
             defaults: a
