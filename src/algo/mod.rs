@@ -80,6 +80,7 @@ impl Algo {
     pub fn action_spaces(self) -> &'static [&'static str] {
         match self {
             Algo::Ddpg | Algo::Td3 | Algo::Sac | Algo::Ppo => &["box"],
+            Algo::A2c | Algo::Reinforce => &["discrete"],
         }
     }
 

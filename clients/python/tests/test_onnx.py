@@ -1,6 +1,7 @@
 """ExportPolicy as ONNX, run in the real onnxruntime: for a trained SAC, TD3 (with observation
 normalisation, two action dimensions) and PPO job, the model passes the `onnx` checker and
-its actions for 1000 random observations equal Act's deterministic ones within 1e-5."""
+its actions for 1000 random observations equal Act's deterministic ones within 1e-5; for the
+discrete DQN and A2C jobs (Q-values and logits ending in ArgMax) they are Act's indices."""
 
 from __future__ import annotations
 
@@ -23,6 +24,8 @@ JOBS = {
         1500,
     ),
     "ppo": ("Pendulum-v1", {"net_arch": [32, 32], "n_steps": 256, "n_envs": 2}, 1024),
+    "dqn": ("LunarLander-v3", {"net_arch": [32, 32], "learning_starts": 200}, 1500),
+    "a2c": ("Acrobot-v1", {"net_arch": [32, 32]}, 1000),
 }
 
 #: How far apart the runtime's actions and Act's may be (environment units).
@@ -51,8 +54,16 @@ def test_onnx_policy_acts_as_the_server_does(client: Client, tmp_path: Path, alg
 
     session = onnxruntime.InferenceSession(exported.path, providers=["CPUExecutionProvider"])
     (actions,) = session.run(["action"], {"observation": observations})
-    assert actions.shape == (1000, exported.description["action_space"]["shape"][0])
-    served = np.array([client.act(job.job_id, obs) for obs in observations], dtype=np.float64)
+    action_space = exported.description["action_space"]
+    discrete = "n" in action_space
+    assert actions.shape == (1000, 1 if discrete else action_space["shape"][0])
+    served = [client.act(job.job_id, obs) for obs in observations]
+    if discrete:
+        # Act gives the index as an int; the model, as a float in a column.
+        assert all(isinstance(k, int) and 0 <= k < action_space["n"] for k in served)
+        assert len(set(served)) > 1, f"{algo}: one action for every observation"
+        served = [[k] for k in served]
+    served = np.array(served, dtype=np.float64)
     gap = np.abs(actions.astype(np.float64) - served).max()
     assert gap <= TOLERANCE, f"{algo}: largest difference from Act {gap:.3g}"
 
