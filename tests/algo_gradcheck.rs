@@ -1,6 +1,7 @@
 //! Finite-difference checks of every loss gradient the learners use: the critic (and SAC2's
 //! value) regression, the deterministic actor through a critic, SAC's policy loss through the
-//! squashed Gaussian and twin critics, and the temperature loss.
+//! squashed Gaussian and twin critics, the temperature loss, and DQN's importance-weighted
+//! Huber TD loss (with and without the dueling head).
 //!
 //! The checker (kink-aware central differences, 2-norm relative error below 1e-2) is shared with
 //! `ppo_losses.rs` in `gradcheck_common`.
@@ -16,6 +17,7 @@
 //! the gradient (forward and backward through each bf16 layer, stated per test). Where this
 //! CPU lacks AMX-BF16 they print `SKIPPED <name>: <reason>` and pass, naming what did not run.
 
+use dojo::algo::dqn::{TdScratch, fold_dueling, huber_td_backward, q_values};
 use dojo::algo::noise::LearnRng;
 use dojo::algo::policy::{
     SquashedSample, concat_rows, deterministic_actor, gaussian_actor, q_network,
@@ -23,7 +25,7 @@ use dojo::algo::policy::{
 use dojo::algo::sac::{ActorScratch, sac_actor_backward, temperature_loss};
 use dojo::algo::td3::{actor_loss_backward, critic_mse_backward};
 use dojo::nn::{Mlp, MlpCache, Precision, detect_amx};
-use rand::SeedableRng;
+use rand::{RngExt, SeedableRng};
 
 mod gradcheck_common;
 use gradcheck_common::{H, numeric_grad, rel_error, uniform};
@@ -339,4 +341,111 @@ fn concat_rows_interleaves() {
     let mut out = vec![0.0; 6];
     concat_rows(&[1.0, 2.0, 3.0, 4.0], 2, &[9.0, 8.0], 1, 2, &mut out);
     assert_eq!(out, [1.0, 2.0, 9.0, 3.0, 4.0, 8.0]);
+}
+
+/// Actions of the DQN checks.
+const N: usize = 3;
+
+/// DQN's loss `mean_i w_i huber(Q(s_i, a_i) - y_i)` on a Q network of `outputs` outputs, with
+/// targets spread so that rows fall on both sides of the Huber threshold, and importance
+/// weights in (0.1, 1] as prioritised replay gives them.
+fn check_huber_td(
+    precision: Precision,
+    arch: &[usize],
+    dueling: bool,
+    tolerance: f64,
+    test: &str,
+) {
+    let mut rng = rng();
+    let outputs = N + usize::from(dueling);
+    let net = Mlp::new(
+        &dojo::algo::policy::sizes(D, arch, outputs),
+        dojo::nn::Activation::Relu,
+        dojo::nn::Activation::Identity,
+        dojo::nn::Init::TorchDefault,
+        &mut rng,
+    )
+    .unwrap();
+    let Some(mut net) = in_precision(net, precision, test) else {
+        return;
+    };
+    let obs = uniform(&mut rng, B * D, 1.0);
+    let actions: Vec<f32> = (0..B).map(|_| rng.random_range(0..N) as f32).collect();
+    let targets = uniform(&mut rng, B, 2.5);
+    let weights: Vec<f32> = (0..B).map(|_| rng.random_range(0.1f32..=1.0)).collect();
+    let loss = |net: &mut Mlp, scratch: &mut TdScratch| {
+        let mut cache = MlpCache::new(net, B);
+        huber_td_backward(
+            net, &mut cache, &obs, &actions, &targets, &weights, dueling, (N, B), scratch,
+        )
+        .0
+    };
+    let mut scratch = TdScratch::new(B, N, dueling);
+    loss(&mut net, &mut scratch);
+    let (inside, outside) = scratch.td.iter().partition::<Vec<f32>, _>(|d| d.abs() < 1.0);
+    assert!(
+        inside.len() >= 3 && outside.len() >= 3,
+        "both branches of the Huber loss: {:?}",
+        scratch.td
+    );
+    let analytic = net.grads().to_vec();
+    let numeric = numeric_grad(&net.f32_copy(), |probe| {
+        loss(&mut probe.clone(), &mut TdScratch::new(B, N, dueling))
+    });
+    let what = format!("Huber TD (dueling {dueling}, {precision})");
+    let err = rel_error(&what, &analytic, &numeric);
+    assert!(err < tolerance, "{what} gradient off by {err:.2e} > {tolerance:.2e}");
+}
+
+#[test]
+fn huber_td_gradient_with_importance_weights() {
+    let test = "huber_td_gradient_with_importance_weights";
+    check_huber_td(Precision::F32, &ARCH, false, 1e-2, test);
+}
+
+#[test]
+fn huber_td_gradient_through_the_dueling_head() {
+    let test = "huber_td_gradient_through_the_dueling_head";
+    check_huber_td(Precision::F32, &ARCH, true, 1e-2, test);
+}
+
+/// bf16 products on the gradient's path: the forward and the weight and input gradients of
+/// each of the two bf16 layers, P = 6 (as the critic regression).
+#[test]
+fn huber_td_gradient_in_bf16() {
+    let tolerance = 1e-2 + 6.0 * BF16_PRODUCT;
+    for dueling in [false, true] {
+        let test = "huber_td_gradient_in_bf16";
+        check_huber_td(Precision::Bf16, &BF16_ARCH, dueling, tolerance, test);
+    }
+}
+
+/// The dueling combination and its gradient are each other's adjoint, and the folded network
+/// the policy leaves with computes the same Q-values as the split head.
+#[test]
+fn the_dueling_head_folds_into_an_ordinary_last_layer() {
+    let mut rng = rng();
+    let net = Mlp::new(
+        &dojo::algo::policy::sizes(D, &ARCH, N + 1),
+        dojo::nn::Activation::Relu,
+        dojo::nn::Activation::Identity,
+        dojo::nn::Init::TorchDefault,
+        &mut rng,
+    )
+    .unwrap();
+    let obs = uniform(&mut rng, B * D, 1.0);
+    let out = net.forward(&mut MlpCache::new(&net, B), &obs, B).to_vec();
+    let mut q = vec![0.0; B * N];
+    q_values(&out, N, true, B, &mut q);
+    let folded = fold_dueling(&net, N).unwrap();
+    assert_eq!(folded.out_features(), N);
+    let direct = folded.forward(&mut MlpCache::new(&folded, B), &obs, B);
+    for (i, (a, b)) in q.iter().zip(direct).enumerate() {
+        assert!((a - b).abs() < 1e-5, "row {} action {}: {a} vs {b}", i / N, i % N);
+    }
+    // V + A - mean(A): the mean of each row's Q-values is V.
+    for (row, q) in out.chunks(N + 1).zip(q.chunks(N)) {
+        let mean = q.iter().sum::<f32>() / N as f32;
+        assert!((mean - row[0]).abs() < 1e-5, "{mean} vs V = {}", row[0]);
+    }
 }

@@ -14,7 +14,8 @@ fn params(pairs: &[(&str, Value)]) -> HyperParams {
         .collect()
 }
 
-/// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 2 x 128 steps).
+/// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 2 x 128 steps;
+/// DQN: on CartPole's discrete actions).
 fn spec(algo: Algo) -> LearnerSpec {
     let mut hyperparams = params(&[("net_arch", json!([32, 32])), ("batch_size", json!(32))]);
     match algo {
@@ -24,10 +25,17 @@ fn spec(algo: Algo) -> LearnerSpec {
             ("buffer_size", json!(5000)),
         ])),
     }
+    let (env_id, env_params) = match algo {
+        Algo::Dqn => (
+            "CartPole-v1",
+            Params::from([("continuous".into(), dojo_envs::ParamValue::Bool(false))]),
+        ),
+        _ => ("Pendulum-v1", Params::new()),
+    };
     LearnerSpec {
         algo,
-        env_id: "Pendulum-v1".into(),
-        env_params: Params::new(),
+        env_id: env_id.into(),
+        env_params,
         hyperparams,
         seed: 5,
         total_steps: 1000,
@@ -45,7 +53,11 @@ fn forked(algo: Algo) -> LearnerSpec {
 
 /// Deterministic actions on a few fixed observations, as bits.
 fn actions(learner: &dyn Learner) -> Vec<u32> {
-    [[1.0, 0.0, 0.0], [0.0, 1.0, -2.0], [-0.6, -0.8, 5.0]]
+    let observations: &[&[f32]] = match learner.spec().algo {
+        Algo::Dqn => &[&[0.0, 0.1, 0.02, -0.3], &[0.5, -1.0, -0.1, 1.0]],
+        _ => &[&[1.0, 0.0, 0.0], &[0.0, 1.0, -2.0], &[-0.6, -0.8, 5.0]],
+    };
+    observations
         .iter()
         .flat_map(|obs| learner.act(obs, true).expect("act"))
         .map(f32::to_bits)

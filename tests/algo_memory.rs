@@ -67,6 +67,17 @@ fn resolved_memory_matches_what_a_build_allocates() {
         spec(Algo::Ddpg, "Pendulum-v1", &[("net_arch", json!([64, 64]))]),
         spec(Algo::Ppo, "Pendulum-v1", &[("net_arch", json!([256, 256]))]),
         spec(Algo::Sac, "FetchReach-v4", &[]),
+        spec(Algo::Dqn, "MountainCar-v0", &[]),
+        spec(
+            Algo::Dqn,
+            "LunarLander-v3",
+            &[
+                ("prioritized_replay", json!(true)),
+                ("dueling", json!(true)),
+                ("double_q", json!(true)),
+                ("buffer_size", json!(20_000)),
+            ],
+        ),
     ];
     // The estimate counts the packed weights of the AVX-512 kernels; elsewhere they are not
     // allocated and the estimate is an upper bound.

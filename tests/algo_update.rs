@@ -14,7 +14,8 @@ fn params(pairs: &[(&str, Value)]) -> HyperParams {
         .collect()
 }
 
-/// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 4 x 128 steps).
+/// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 4 x 128 steps;
+/// DQN: on CartPole's discrete actions).
 fn spec(algo: Algo) -> LearnerSpec {
     let mut hyperparams = params(&[("net_arch", json!([32, 32])), ("batch_size", json!(32))]);
     match algo {
@@ -29,15 +30,26 @@ fn spec(algo: Algo) -> LearnerSpec {
             ("ent_coef", json!(0.2)),
             ("learning_rate", json!("lin_1e-3")),
         ])),
+        Algo::Dqn => hyperparams.extend(params(&[
+            ("learning_starts", json!(300)),
+            ("target_update_interval", json!(100)),
+        ])),
         _ => hyperparams.extend(params(&[
             ("learning_starts", json!(300)),
             ("noise_type", json!("normal")),
         ])),
     }
+    let (env_id, env_params) = match algo {
+        Algo::Dqn => (
+            "CartPole-v1",
+            Params::from([("continuous".into(), dojo_envs::ParamValue::Bool(false))]),
+        ),
+        _ => ("Pendulum-v1", Params::new()),
+    };
     LearnerSpec {
         algo,
-        env_id: "Pendulum-v1".into(),
-        env_params: Params::new(),
+        env_id: env_id.into(),
+        env_params,
         hyperparams,
         seed: 5,
         total_steps: 1600,
@@ -59,6 +71,12 @@ fn changes(algo: Algo) -> HyperParams {
             ("tau", json!(0.02)),
             ("ent_coef", json!(0.05)),
             ("target_entropy", json!(-0.5)),
+        ]),
+        Algo::Dqn => params(&[
+            ("learning_rate", json!("lin_5e-4")),
+            ("exploration_fraction", json!(0.3)),
+            ("exploration_final_eps", json!(0.2)),
+            ("target_update_interval", json!(77)),
         ]),
         _ => params(&[
             ("learning_rate", json!("lin_5e-4")),
@@ -154,6 +172,10 @@ fn each_algorithm_lists_what_it_can_change() {
         (
             Algo::Ppo,
             "learning_rate, clip_range, ent_coef, target_kl, n_epochs",
+        ),
+        (
+            Algo::Dqn,
+            "learning_rate, exploration_fraction, exploration_final_eps, target_update_interval",
         ),
     ] {
         assert_eq!(algo::changeable_hyperparameters(algo).join(", "), names);

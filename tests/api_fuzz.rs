@@ -701,10 +701,23 @@ fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
         ("learning_starts", true) => cheap(Whole(0.0, u64::MAX as f64), 0.0, 1e6),
         ("tau", true) => full(Number(1e-6, 1.0)),
         ("train_freq", true) => cheap(Whole(1.0, 1e6), 1.0, 1e6),
+        // DQN also takes SB3's -1 (one per environment step of a round).
+        ("gradient_steps", true) if algo == "dqn" => None,
         ("gradient_steps", true) => cheap(Whole(1.0, 1e4), 1.0, 4.0),
         ("n_sampled_goal", true) => full(Whole(0.0, 64.0)),
         ("goal_selection_strategy", true) => full(OneOf(GOAL_STRATEGIES)),
         ("normalize", true) => full(Flag),
+        _ if algo == "dqn" => match name {
+            "target_update_interval" => full(Whole(1.0, 1e8)),
+            "exploration_fraction" | "exploration_initial_eps" | "exploration_final_eps" => {
+                full(Number(0.0, 1.0))
+            }
+            "prioritized_replay_alpha" | "prioritized_replay_beta0" => full(Number(0.0, 1.0)),
+            "prioritized_replay_eps" => full(Number(1e-12, 1.0)),
+            "max_grad_norm" => full(Number(1e-8, 1e6)),
+            "double_q" | "dueling" | "prioritized_replay" => full(Flag),
+            _ => None,
+        },
         _ if algo == "sac" => match name {
             "ent_coef" => full(EntCoef),
             "target_update_interval" => full(Whole(1.0, 1e6)),
@@ -1810,6 +1823,12 @@ fn changeable(algo: &str) -> &'static [&'static str] {
     match algo {
         "ddpg" | "td3" => &["learning_rate", "tau", "noise_std"],
         "sac" => &["learning_rate", "tau", "ent_coef", "target_entropy"],
+        "dqn" => &[
+            "learning_rate",
+            "exploration_fraction",
+            "exploration_final_eps",
+            "target_update_interval",
+        ],
         "ppo" => &[
             "learning_rate",
             "clip_range",

@@ -719,7 +719,7 @@ async fn listing_filters_by_state_and_label_and_paginates() {
         .unwrap()
         .into_inner();
     let names: Vec<_> = algos.algorithms.iter().map(|a| a.name.as_str()).collect();
-    assert_eq!(names, ["ddpg", "td3", "sac", "ppo"]);
+    assert_eq!(names, ["ddpg", "td3", "sac", "ppo", "dqn"]);
     let sac = &algos.algorithms[2];
     assert!(
         sac.defaults

@@ -543,7 +543,9 @@ pub fn params<const N: usize>(pairs: [(&str, Value); N]) -> HyperParams {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{ddpg::DdpgConfig, ppo::PpoConfig, sac::SacConfig, td3::Td3Config};
+    use super::super::{
+        ddpg::DdpgConfig, dqn::DqnConfig, ppo::PpoConfig, sac::SacConfig, td3::Td3Config,
+    };
     use super::*;
     use serde_json::json;
 
@@ -566,6 +568,7 @@ mod tests {
         every_field_is_declared::<Td3Config>();
         every_field_is_declared::<SacConfig>();
         every_field_is_declared::<PpoConfig>();
+        every_field_is_declared::<DqnConfig>();
     }
 
     fn error<C: Config>(overrides: &[(&str, Value)]) -> String {

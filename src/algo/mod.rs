@@ -8,12 +8,15 @@
 //!   (the handbook's "SAC2").
 //! - [`ppo`]: PPO (Schulman et al. 2017), clipped objective or adaptive KL penalty, GAE, on
 //!   vectorised environments.
+//! - [`dqn`]: DQN (Mnih et al. 2015) on discrete actions, with Double DQN, the dueling
+//!   network and prioritised replay as options.
 //!
 //! A learner advances in small units ([`Learner::step`]: one environment step plus the gradient
 //! updates due after it), so the job runner can stop, checkpoint and report between units.
 //! Metrics go out through a [`MetricsSink`]; learners know nothing about jobs or gRPC.
 
 pub mod ddpg;
+pub mod dqn;
 mod error;
 pub mod hyper;
 mod interrupt;
@@ -51,11 +54,13 @@ pub enum Algo {
     Sac,
     /// Proximal Policy Optimization.
     Ppo,
+    /// Deep Q-Network (discrete actions).
+    Dqn,
 }
 
 impl Algo {
     /// Every algorithm, in the order listings show them.
-    pub const ALL: [Algo; 4] = [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Ppo];
+    pub const ALL: [Algo; 5] = [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Ppo, Algo::Dqn];
 
     /// The lowercase name used on the command line and in the API.
     pub fn name(self) -> &'static str {
@@ -64,6 +69,7 @@ impl Algo {
             Algo::Td3 => "td3",
             Algo::Sac => "sac",
             Algo::Ppo => "ppo",
+            Algo::Dqn => "dqn",
         }
     }
 }
@@ -179,6 +185,7 @@ pub fn changeable_hyperparameters(algo: Algo) -> &'static [&'static str] {
         Algo::Td3 => td3::Td3Config::CHANGEABLE,
         Algo::Sac => sac::SacConfig::CHANGEABLE,
         Algo::Ppo => ppo::PpoConfig::CHANGEABLE,
+        Algo::Dqn => dqn::DqnConfig::CHANGEABLE,
     }
 }
 
@@ -206,6 +213,7 @@ pub fn check_update(
         Algo::Td3 => run::<td3::Td3Config>(spec, changes),
         Algo::Sac => run::<sac::SacConfig>(spec, changes),
         Algo::Ppo => run::<ppo::PpoConfig>(spec, changes),
+        Algo::Dqn => run::<dqn::DqnConfig>(spec, changes),
     }
 }
 
@@ -216,6 +224,7 @@ pub fn build(spec: LearnerSpec) -> Result<Box<dyn Learner>, LearnError> {
         Algo::Td3 => Box::new(td3::Td3::new(spec)?),
         Algo::Sac => Box::new(sac::Sac::new(spec)?),
         Algo::Ppo => Box::new(ppo::Ppo::new(spec)?),
+        Algo::Dqn => Box::new(dqn::Dqn::new(spec)?),
     })
 }
 
@@ -227,6 +236,7 @@ pub fn restore(bytes: &[u8]) -> Result<Box<dyn Learner>, LearnError> {
         Algo::Ddpg | Algo::Td3 => Box::new(td3::Td3::restore(spec, &state)?),
         Algo::Sac => Box::new(sac::Sac::restore(spec, &state)?),
         Algo::Ppo => Box::new(ppo::Ppo::restore(spec, &state)?),
+        Algo::Dqn => Box::new(dqn::Dqn::restore(spec, &state)?),
     })
 }
 
@@ -240,6 +250,7 @@ pub fn shaping_hyperparameters(algo: Algo, replay_buffer: bool) -> Vec<&'static 
         Algo::Td3 => td3::Td3Config::SHAPING,
         Algo::Sac => sac::SacConfig::SHAPING,
         Algo::Ppo => ppo::PpoConfig::SHAPING,
+        Algo::Dqn => dqn::DqnConfig::SHAPING,
     }
     .to_vec();
     if replay_buffer {
@@ -343,6 +354,11 @@ pub fn init_from(
             learner.inherit(&state)?;
             Box::new(learner)
         }
+        Algo::Dqn => {
+            let mut learner = dqn::Dqn::new(spec)?;
+            learner.inherit(&state, replay_buffer)?;
+            Box::new(learner)
+        }
     })
 }
 
@@ -353,6 +369,7 @@ pub fn default_hyperparams(algo: Algo) -> serde_json::Value {
         Algo::Td3 => serde_json::to_value(td3::Td3Config::default()),
         Algo::Sac => serde_json::to_value(sac::SacConfig::default()),
         Algo::Ppo => serde_json::to_value(ppo::PpoConfig::default()),
+        Algo::Dqn => serde_json::to_value(dqn::DqnConfig::default()),
     };
     value.unwrap_or_default()
 }
@@ -368,6 +385,7 @@ pub fn check_hyperparameter_names<'n>(
         Algo::Td3 => hyper::check_names::<td3::Td3Config>(names),
         Algo::Sac => hyper::check_names::<sac::SacConfig>(names),
         Algo::Ppo => hyper::check_names::<ppo::PpoConfig>(names),
+        Algo::Dqn => hyper::check_names::<dqn::DqnConfig>(names),
     }
 }
 
@@ -379,6 +397,7 @@ pub fn preset(algo: Algo, env_id: &str) -> HyperParams {
         Algo::Td3 => td3::Td3Config::preset(env_id),
         Algo::Sac => sac::SacConfig::preset(env_id),
         Algo::Ppo => ppo::PpoConfig::preset(env_id),
+        Algo::Dqn => dqn::DqnConfig::preset(env_id),
     }
 }
 
@@ -438,6 +457,15 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
             let model = ppo::Ppo::model_bytes(&c, d, a);
             let flops = ppo::Ppo::update_flops(&c, d, a);
             (serde_json::to_value(c), buffer as u64, model, flops)
+        }
+        Algo::Dqn => {
+            // One f32 per action: its index.
+            let c: dqn::DqnConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            let n = dqn::discrete_actions(&spec.env_id, &env)?;
+            let buffer = replay(c.buffer_size, 0) + dqn::Dqn::priority_bytes(&c);
+            let model = dqn::Dqn::model_bytes(&c, d, n);
+            let flops = dqn::Dqn::update_flops(&c, d, n);
+            (serde_json::to_value(c), buffer, model, flops)
         }
     };
     Ok(Resolved {

@@ -19,6 +19,7 @@
 use rand::{Rng, RngExt};
 
 use super::sum_tree::SumTree;
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter};
 
 /// Priorities of a replay buffer's slots and the sampling they drive.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +64,59 @@ impl Prioritized {
             self.max_error = self.max_error.max(error);
             self.tree.set(i, error.powf(self.alpha));
         }
+    }
+
+    /// Writes the priorities of the first `filled` slots (the stored transitions) and the
+    /// largest error so far under `prefix`. The f64 priorities go as their bit patterns, two
+    /// u32 each (low half first), so a restored tree is the saved one bit for bit.
+    pub fn save(
+        &self,
+        prefix: &str,
+        w: &mut CheckpointWriter,
+        filled: usize,
+    ) -> Result<(), CheckpointError> {
+        let bits: Vec<u32> = (0..filled)
+            .flat_map(|i| {
+                let b = self.tree.get(i).to_bits();
+                [b as u32, (b >> 32) as u32]
+            })
+            .collect();
+        w.u32s(&format!("{prefix}.priorities"), &bits);
+        w.meta(&format!("{prefix}.max_error"), &self.max_error)
+    }
+
+    /// Restores what [`Prioritized::save`] wrote into these fresh priorities, for a buffer
+    /// holding `filled` transitions.
+    pub fn load(
+        &mut self,
+        prefix: &str,
+        c: &Checkpoint,
+        filled: usize,
+    ) -> Result<(), CheckpointError> {
+        let bits = c.u32s(&format!("{prefix}.priorities"))?;
+        if bits.len() != 2 * filled || filled > self.tree.capacity() {
+            return Err(CheckpointError::Invalid(format!(
+                "{prefix}.priorities holds {} values, expected two per stored transition ({filled})",
+                bits.len()
+            )));
+        }
+        for (i, pair) in bits.chunks_exact(2).enumerate() {
+            let p = f64::from_bits(u64::from(pair[0]) | (u64::from(pair[1]) << 32));
+            if !(p.is_finite() && p > 0.0) {
+                return Err(CheckpointError::Invalid(format!(
+                    "{prefix}.priorities: slot {i} has priority {p}"
+                )));
+            }
+            self.tree.set(i, p);
+        }
+        let max_error: f64 = c.meta(&format!("{prefix}.max_error"))?;
+        if !(max_error.is_finite() && max_error > 0.0) {
+            return Err(CheckpointError::Invalid(format!(
+                "{prefix}.max_error is {max_error}"
+            )));
+        }
+        self.max_error = max_error;
+        Ok(())
     }
 
     /// Slot `i`'s priority `p_i` (already raised to `alpha`).
@@ -211,6 +265,68 @@ mod tests {
         // beta = 0: no correction.
         per.sample(0.0, &mut rng, &mut slots, &mut weights);
         assert!(weights.iter().all(|&w| w == 1.0));
+    }
+
+    #[test]
+    fn a_ring_that_wraps_samples_in_proportion_to_the_priorities_of_what_it_holds() {
+        // A buffer of 6 slots (not a power of two: the tree's padding stays empty) written 15
+        // times: each write of a slot resets it to the largest priority, the update after it
+        // gives it its own; the draws follow the priorities of the 6 slots, whatever they held.
+        let (capacity, batch, rounds) = (6, 60, 1000);
+        let mut rng = Rng::seed_from_u64(17);
+        let mut per = Prioritized::new(capacity, 0.7, 1e-6);
+        let mut ring = crate::buffer::ReplayBuffer::new(capacity, 1, 1);
+        for k in 0..15 {
+            let slot = ring.position();
+            ring.add(&[k as f32], &[0.0], 0.0, &[0.0], false, false);
+            per.insert(slot);
+            assert_eq!(per.priority(slot), per.max_error.powf(0.7), "write {k}");
+            let delta = 0.1 + (k % 5) as f32;
+            per.update(&[slot], &[delta]);
+        }
+        assert_eq!(ring.len(), capacity);
+        let total: f64 = (0..capacity).map(|i| per.priority(i)).sum();
+        let draws = (batch * rounds) as f64;
+        let expected: Vec<f64> = (0..capacity)
+            .map(|i| draws * per.priority(i) / total)
+            .collect();
+        let mut counts = vec![0u64; capacity];
+        let (mut slots, mut weights) = (vec![0; batch], vec![0.0; batch]);
+        for _ in 0..rounds {
+            per.sample(0.5, &mut rng, &mut slots, &mut weights);
+            for &s in &slots {
+                counts[s] += 1;
+            }
+        }
+        // 5 degrees of freedom: P(chi^2 > 20.5) = 0.001 for a sampler that is right.
+        let stat = chi_square(&counts, &expected);
+        assert!(stat < 20.5, "chi-square {stat:.1}: {counts:?} vs {expected:?}");
+    }
+
+    #[test]
+    fn a_checkpoint_restores_the_priorities_bit_for_bit() {
+        use crate::checkpoint::{Checkpoint, CheckpointWriter};
+        let mut rng = Rng::seed_from_u64(23);
+        let mut per = Prioritized::new(10, 0.6, 1e-6);
+        for i in 0..7 {
+            per.insert(i);
+        }
+        let errors: Vec<f32> = (0..7).map(|_| rng.random_range(-3.0f32..3.0)).collect();
+        per.update(&[0, 1, 2, 3, 4, 5, 6], &errors);
+        let mut w = CheckpointWriter::new();
+        per.save("per", &mut w, 7).expect("save");
+        let c = Checkpoint::from_bytes(&w.into_bytes().expect("bytes")).expect("parse");
+        let mut restored = Prioritized::new(10, 0.6, 1e-6);
+        restored.load("per", &c, 7).expect("load");
+        assert_eq!(restored, per);
+        // The same draws follow from the same generator state.
+        let (mut a, mut b) = ((vec![0; 32], vec![0.0; 32]), (vec![0; 32], vec![0.0; 32]));
+        per.sample(0.4, &mut rng.clone(), &mut a.0, &mut a.1);
+        restored.sample(0.4, &mut rng, &mut b.0, &mut b.1);
+        assert_eq!(a, b);
+        // A count that does not match the buffer is refused.
+        let mut wrong = Prioritized::new(10, 0.6, 1e-6);
+        assert!(wrong.load("per", &c, 6).is_err());
     }
 
     #[test]

@@ -31,6 +31,12 @@ impl SumTree {
         }
     }
 
+    /// Bytes a tree of `capacity` slots holds (its two arrays of f64), for memory limits
+    /// before allocating it.
+    pub fn bytes_for(capacity: usize) -> usize {
+        2 * 2 * capacity.max(1).next_power_of_two() * std::mem::size_of::<f64>()
+    }
+
     /// Number of slots.
     pub fn capacity(&self) -> usize {
         self.capacity

@@ -10,7 +10,7 @@ use serde_json::json;
 /// Arguments of `dojo train`.
 #[derive(clap::Args)]
 pub struct TrainArgs {
-    /// Algorithm: ddpg, td3, sac or ppo.
+    /// Algorithm: ddpg, td3, sac, ppo or dqn.
     #[arg(long)]
     algo: String,
     /// Environment id, e.g. Pendulum-v1.

@@ -603,6 +603,10 @@ fn algo_summary(a: Algo) -> &'static str {
             "Proximal Policy Optimization (Schulman et al. 2017): clipped objective or adaptive \
              KL penalty, GAE, minibatch epochs over vectorised rollouts"
         }
+        Algo::Dqn => {
+            "Deep Q-Network (Mnih et al. 2015) on discrete actions: epsilon-greedy, target \
+             network, Huber loss; optional Double DQN, dueling network and prioritised replay"
+        }
     }
 }
 

@@ -199,7 +199,7 @@ impl RunPlan {
                 (Some(n_steps), Some(n_envs)) => n_steps * n_envs,
                 _ => return Err(ZooError::Config("PPO's n_steps and n_envs".to_owned())),
             },
-            Algo::Sac | Algo::Td3 | Algo::Ddpg => {
+            Algo::Sac | Algo::Td3 | Algo::Ddpg | Algo::Dqn => {
                 const QUICK: u64 = 2_000;
                 hyperparams.insert("learning_starts".into(), (QUICK * 3 / 4).into());
                 hyperparams.insert("buffer_size".into(), QUICK.into());
