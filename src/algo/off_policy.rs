@@ -367,6 +367,16 @@ impl Collector {
         }
     }
 
+    /// Fills `self.batch` with the rows listed in `self.batch.indices` (chosen by the learner,
+    /// as prioritised replay does), normalised when normalising.
+    pub fn gather(&mut self) {
+        self.buffer.gather(&mut self.batch);
+        if let Some(norm) = &self.normalizer {
+            norm.normalize_rows(&mut self.batch.observations);
+            norm.normalize_rows(&mut self.batch.next_observations);
+        }
+    }
+
     /// Training progress in [0, 1] for schedules.
     pub fn progress(&self, total: u64) -> f64 {
         self.progress.total_steps as f64 / total.max(1) as f64
