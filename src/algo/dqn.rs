@@ -35,7 +35,8 @@ use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::{self, Collector, LoopSettings, finite};
 use super::policy::{
-    MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, forward_flops, sizes, trained_bytes,
+    MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, argmax, forward_flops, sizes,
+    trained_bytes,
 };
 use super::{Interrupt, LearnError, Learner, LearnerSpec};
 use crate::buffer::GoalStrategy;
@@ -286,9 +287,10 @@ pub fn discrete_actions(env_id: &str, env: &dojo_envs::EnvSpec) -> Result<usize,
         .ok_or_else(|| LearnError::Incompatible {
             algo: "dqn",
             env: env_id.to_owned(),
-            reason: "DQN needs a discrete action space, and its actions are a box; SAC, TD3, \
-                     DDPG and PPO take boxes"
-                .to_owned(),
+            reason: format!(
+                "its actions are {}, and dqn needs discrete actions (a Discrete(n))",
+                env.action_space.describe()
+            ),
         })
 }
 
@@ -612,17 +614,6 @@ impl Dqn {
         self.n_updates = c.meta("n_updates")?;
         Ok(())
     }
-}
-
-/// The index of the largest value, the first of equal ones (as `torch.argmax`).
-pub fn argmax(values: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &v) in values.iter().enumerate() {
-        if v > values[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 /// Q-values `[batch, n]` from the network's outputs: the outputs themselves, or with `dueling`

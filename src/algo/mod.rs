@@ -438,7 +438,10 @@ pub struct Resolved {
 /// Checks a spec (environment, parameters, hyperparameters) without allocating the learner.
 pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
     let env = dojo_envs::spec(&spec.env_id, &spec.env_params)?;
-    box_actions(spec.algo, &env)?;
+    // DQN takes discrete actions (its arm below checks), the others boxes.
+    if spec.algo != Algo::Dqn {
+        box_actions(spec.algo, &env)?;
+    }
     let (d, a) = (env.observation_space.dim(), env.action_space.dim());
     // The replay buffer, and the hindsight index beside it on goal environments.
     let replay = |n: usize, n_sampled_goal: u32| {

@@ -102,11 +102,39 @@ struct Progress {
     buffer_start: u64,
 }
 
+/// What a learner's actions are and how they reach the environment.
+#[derive(Debug, Clone)]
+enum Actions {
+    /// Reals in `[-1, 1]`, scaled into the environment's box (SAC, TD3, DDPG).
+    Box(BoxSpace),
+    /// An index in `0..n`, stored and sent as one f32 (DQN).
+    Discrete(usize),
+}
+
+impl Actions {
+    /// The actions `spec`'s algorithm takes on `env`; a space it cannot act in is refused
+    /// by name ([`super::box_actions`], [`super::dqn::discrete_actions`]).
+    fn of(spec: &LearnerSpec, env: &EnvSpec) -> Result<Self, LearnError> {
+        Ok(match spec.algo {
+            super::Algo::Dqn => Actions::Discrete(super::dqn::discrete_actions(&spec.env_id, env)?),
+            algo => Actions::Box(super::box_actions(algo, env)?),
+        })
+    }
+
+    /// The environment's action for a policy action: scaled into the box, or the index as it is.
+    fn to_env(&self, action: &[f32], out: &mut [f32]) {
+        match self {
+            Actions::Box(b) => unscale_action(b, action, out),
+            Actions::Discrete(_) => out.copy_from_slice(action),
+        }
+    }
+}
+
 /// The environment, the replay buffer and the bookkeeping of one off-policy run.
 pub struct Collector {
     spec: EnvSpec,
-    /// The environment's action box (policy actions in `[-1, 1]` are scaled into it).
-    action_box: BoxSpace,
+    /// The policy's actions and their way to the environment.
+    actions: Actions,
     env: Box<dyn Env>,
     settings: LoopSettings,
     /// Observation the next action is chosen for.
@@ -142,7 +170,7 @@ impl Collector {
     ) -> Result<Self, LearnError> {
         let env = make(&spec.env_id, &spec.env_params)?;
         let env_spec = env.spec().clone();
-        let action_box = super::box_actions(spec.algo, &env_spec)?;
+        let actions = Actions::of(spec, &env_spec)?;
         let (d, a) = (
             env_spec.observation_space.dim(),
             env_spec.action_space.dim(),
@@ -165,7 +193,7 @@ impl Collector {
             obs: vec![0.0; d],
             env_action: vec![0.0; a],
             episode_actions: Vec::new(),
-            action_box,
+            actions,
             spec: env_spec,
             env,
             settings,
@@ -266,17 +294,24 @@ impl Collector {
         self.progress.total_steps - self.progress.buffer_start
     }
 
-    /// A uniformly random action in `[-1, 1]` (SB3 samples the action space, then scales).
+    /// A uniformly random action: in `[-1, 1]` per component for a box (SB3 samples the action
+    /// space, then scales), an index uniform in `0..n` for a discrete space.
     pub fn random_action(&mut self, out: &mut [f32]) {
-        for a in out.iter_mut() {
-            *a = self.rng.random_range(-1.0..=1.0);
+        match self.actions {
+            Actions::Box(_) => {
+                for a in out.iter_mut() {
+                    *a = self.rng.random_range(-1.0..=1.0);
+                }
+            }
+            Actions::Discrete(n) => out[0] = self.rng.random_range(0..n) as f32,
         }
     }
 
-    /// Steps the environment with a policy action in `[-1, 1]`, stores the transition and
-    /// returns the finished episode's metrics if this step ended one (losses not yet filled).
+    /// Steps the environment with a policy action (in `[-1, 1]` for a box, the index for a
+    /// discrete space), stores the transition (the action as given) and returns the finished
+    /// episode's metrics if this step ended one (losses not yet filled).
     pub fn step(&mut self, scaled_action: &[f32]) -> Result<Option<EpisodeMetrics>, LearnError> {
-        unscale_action(&self.action_box, scaled_action, &mut self.env_action);
+        self.actions.to_env(scaled_action, &mut self.env_action);
         let step = self.env.step(&self.env_action)?;
         self.episode_actions.extend_from_slice(&self.env_action);
         let (terminated, truncated) = (step.terminated, step.truncated && !step.terminated);
@@ -488,7 +523,7 @@ pub fn evaluate(
 ) -> Result<EvalMetrics, LearnError> {
     let mut env = make(&spec.env_id, &spec.env_params)?;
     let env_spec = env.spec().clone();
-    let action_box = super::box_actions(spec.algo, &env_spec)?;
+    let actions = Actions::of(spec, &env_spec)?;
     let mut scaled = vec![0.0; env_spec.action_space.dim()];
     let mut action = scaled.clone();
     let mut seeds = LearnRng::seed_from_u64(seed);
@@ -506,7 +541,7 @@ pub fn evaluate(
                 None => seen.copy_from_slice(&obs),
             }
             policy(&seen, &mut scaled);
-            unscale_action(&action_box, &scaled, &mut action);
+            actions.to_env(&scaled, &mut action);
             let step = env.step(&action)?;
             steps += 1;
             ret += step.reward;
