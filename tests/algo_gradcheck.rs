@@ -349,13 +349,7 @@ const N: usize = 3;
 /// DQN's loss `mean_i w_i huber(Q(s_i, a_i) - y_i)` on a Q network of `outputs` outputs, with
 /// targets spread so that rows fall on both sides of the Huber threshold, and importance
 /// weights in (0.1, 1] as prioritised replay gives them.
-fn check_huber_td(
-    precision: Precision,
-    arch: &[usize],
-    dueling: bool,
-    tolerance: f64,
-    test: &str,
-) {
+fn check_huber_td(precision: Precision, arch: &[usize], dueling: bool, tolerance: f64, test: &str) {
     let mut rng = rng();
     let outputs = N + usize::from(dueling);
     let net = Mlp::new(
@@ -376,13 +370,24 @@ fn check_huber_td(
     let loss = |net: &mut Mlp, scratch: &mut TdScratch| {
         let mut cache = MlpCache::new(net, B);
         huber_td_backward(
-            net, &mut cache, &obs, &actions, &targets, &weights, dueling, (N, B), scratch,
+            net,
+            &mut cache,
+            &obs,
+            &actions,
+            &targets,
+            &weights,
+            dueling,
+            (N, B),
+            scratch,
         )
         .0
     };
     let mut scratch = TdScratch::new(B, N, dueling);
     loss(&mut net, &mut scratch);
-    let (inside, outside) = scratch.td.iter().partition::<Vec<f32>, _>(|d| d.abs() < 1.0);
+    let (inside, outside) = scratch
+        .td
+        .iter()
+        .partition::<Vec<f32>, _>(|d| d.abs() < 1.0);
     assert!(
         inside.len() >= 3 && outside.len() >= 3,
         "both branches of the Huber loss: {:?}",
@@ -394,7 +399,10 @@ fn check_huber_td(
     });
     let what = format!("Huber TD (dueling {dueling}, {precision})");
     let err = rel_error(&what, &analytic, &numeric);
-    assert!(err < tolerance, "{what} gradient off by {err:.2e} > {tolerance:.2e}");
+    assert!(
+        err < tolerance,
+        "{what} gradient off by {err:.2e} > {tolerance:.2e}"
+    );
 }
 
 #[test]
@@ -439,9 +447,15 @@ fn the_dueling_head_folds_into_an_ordinary_last_layer() {
     q_values(&out, N, true, B, &mut q);
     let folded = fold_dueling(&net, N).unwrap();
     assert_eq!(folded.out_features(), N);
-    let direct = folded.forward(&mut MlpCache::new(&folded, B), &obs, B);
+    let mut cache = MlpCache::new(&folded, B);
+    let direct = folded.forward(&mut cache, &obs, B);
     for (i, (a, b)) in q.iter().zip(direct).enumerate() {
-        assert!((a - b).abs() < 1e-5, "row {} action {}: {a} vs {b}", i / N, i % N);
+        assert!(
+            (a - b).abs() < 1e-5,
+            "row {} action {}: {a} vs {b}",
+            i / N,
+            i % N
+        );
     }
     // V + A - mean(A): the mean of each row's Q-values is V.
     for (row, q) in out.chunks(N + 1).zip(q.chunks(N)) {

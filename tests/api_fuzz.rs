@@ -473,6 +473,8 @@ struct EnvInfo {
     id: String,
     obs: usize,
     act: usize,
+    /// Whether its actions (with default parameters) are discrete (`Space.n` set).
+    discrete: bool,
     goal: bool,
     params: Vec<pb::Parameter>,
 }
@@ -2233,6 +2235,19 @@ impl Catalog {
                     None => f.unsure.push(path),
                 },
                 None => f.unsure.push(path),
+            }
+        }
+        // DQN acts in discrete spaces only, every other algorithm in boxes only (docs/API.md);
+        // CartPole's `continuous` parameter picks its kind, so a value of another type leaves
+        // the kind to the parameter's own refusal.
+        if let (Some(a), Some(env)) = (algo, env) {
+            let discrete = match spec.env_params.get("continuous").map(|v| &v.kind) {
+                None => Some(env.discrete),
+                Some(Some(Kind::BoolValue(continuous))) => Some(!continuous),
+                Some(_) => None,
+            };
+            if discrete.is_some_and(|d| d != (a.name == "dqn")) {
+                f.wrong.push("spec.algo".into());
             }
         }
         if let (Some(a), Some(env)) = (algo, env) {
@@ -4175,6 +4190,7 @@ async fn catalog(grpc: &Grpc<Channel>) -> Catalog {
         .map(|e| EnvInfo {
             obs: e.observation_space.as_ref().map_or(0, |s| s.low.len()),
             act: e.action_space.as_ref().map_or(0, |s| s.low.len()),
+            discrete: e.action_space.as_ref().is_some_and(|s| s.n.is_some()),
             goal: e.goal_conditioned,
             params: e.parameters,
             id: e.id,

@@ -35,8 +35,7 @@ use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::{self, Collector, LoopSettings, finite};
 use super::policy::{
-    MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, argmax, forward_flops, sizes,
-    trained_bytes,
+    MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, argmax, forward_flops, sizes, trained_bytes,
 };
 use super::{Interrupt, LearnError, Learner, LearnerSpec};
 use crate::buffer::GoalStrategy;
@@ -232,9 +231,12 @@ impl Config for DqnConfig {
         v.number("gamma", self.gamma, 0.0, 1.0);
         v.whole("train_freq", self.train_freq, 1, 1_000_000);
         let g = self.gradient_steps;
-        v.rule("gradient_steps", g == -1 || (1..=10_000).contains(&g), g, || {
-            "-1 (one per environment step of a round) or a whole number from 1 to 10000".into()
-        });
+        v.rule(
+            "gradient_steps",
+            g == -1 || (1..=10_000).contains(&g),
+            g,
+            || "-1 (one per environment step of a round) or a whole number from 1 to 10000".into(),
+        );
         v.whole(
             "target_update_interval",
             self.target_update_interval,
@@ -248,16 +250,36 @@ impl Config for DqnConfig {
             0.0,
             1.0,
         );
-        v.number("exploration_final_eps", self.exploration_final_eps, 0.0, 1.0);
+        v.number(
+            "exploration_final_eps",
+            self.exploration_final_eps,
+            0.0,
+            1.0,
+        );
         v.number("max_grad_norm", self.max_grad_norm, 1e-8, 1e6);
         v.widths("net_arch", &self.net_arch, 1, MAX_WIDTH, MAX_HIDDEN_LAYERS);
         v.flag("double_q");
         v.flag("dueling");
         v.flag("prioritized_replay");
         let p = self;
-        v.number("prioritized_replay_alpha", p.prioritized_replay_alpha, 0.0, 1.0);
-        v.number("prioritized_replay_beta0", p.prioritized_replay_beta0, 0.0, 1.0);
-        v.number("prioritized_replay_eps", p.prioritized_replay_eps, 1e-12, 1.0);
+        v.number(
+            "prioritized_replay_alpha",
+            p.prioritized_replay_alpha,
+            0.0,
+            1.0,
+        );
+        v.number(
+            "prioritized_replay_beta0",
+            p.prioritized_replay_beta0,
+            0.0,
+            1.0,
+        );
+        v.number(
+            "prioritized_replay_eps",
+            p.prioritized_replay_eps,
+            1e-12,
+            1.0,
+        );
         v.whole("threads", self.threads, 1, 64);
         v.one_of("precision", &["f32", "bf16", "auto"]);
     }
@@ -492,7 +514,12 @@ impl Dqn {
                 let beta = annealed_beta(c.prioritized_replay_beta0, progress);
                 let batch = &mut self.collector.batch;
                 batch.indices.resize(b, 0);
-                per.sample(beta, &mut self.collector.rng, &mut batch.indices, &mut s.weights);
+                per.sample(
+                    beta,
+                    &mut self.collector.rng,
+                    &mut batch.indices,
+                    &mut s.weights,
+                );
                 self.collector.gather();
             }
             None => self.collector.sample(b),
@@ -517,7 +544,10 @@ impl Dqn {
             let next = if c.double_q {
                 s.next_q[row.start + argmax(&s.next_online_q[row])]
             } else {
-                s.next_q[row].iter().copied().fold(f32::NEG_INFINITY, f32::max)
+                s.next_q[row]
+                    .iter()
+                    .copied()
+                    .fold(f32::NEG_INFINITY, f32::max)
             };
             s.targets[i] = batch.rewards[i] + (1.0 - batch.terminated[i]) * gamma * next;
         }
@@ -623,7 +653,11 @@ pub fn q_values(out: &[f32], n: usize, dueling: bool, batch: usize, q: &mut [f32
         q[..batch * n].copy_from_slice(&out[..batch * n]);
         return;
     }
-    for (row, q) in out.chunks_exact(n + 1).zip(q.chunks_exact_mut(n)).take(batch) {
+    for (row, q) in out
+        .chunks_exact(n + 1)
+        .zip(q.chunks_exact_mut(n))
+        .take(batch)
+    {
         let (v, a) = (row[0], &row[1..]);
         let mean = a.iter().sum::<f32>() / n as f32;
         for (q, &a) in q.iter_mut().zip(a) {
@@ -639,7 +673,11 @@ pub fn outputs_grad(d_q: &[f32], n: usize, dueling: bool, batch: usize, d_out: &
         d_out[..batch * n].copy_from_slice(&d_q[..batch * n]);
         return;
     }
-    for (dq, d) in d_q.chunks_exact(n).zip(d_out.chunks_exact_mut(n + 1)).take(batch) {
+    for (dq, d) in d_q
+        .chunks_exact(n)
+        .zip(d_out.chunks_exact_mut(n + 1))
+        .take(batch)
+    {
         let sum: f32 = dq.iter().sum();
         d[0] = sum;
         let mean = sum / n as f32;
@@ -843,7 +881,12 @@ impl Learner for Dqn {
     }
 
     fn update_hyperparams(&mut self, changes: &HyperParams) -> Result<Vec<Change>, LearnError> {
-        let r = hyper::retune(&self.spec.env_id, &self.spec.hyperparams, &self.config, changes)?;
+        let r = hyper::retune(
+            &self.spec.env_id,
+            &self.spec.hyperparams,
+            &self.config,
+            changes,
+        )?;
         // Every changeable value is read from the config at each step.
         self.config = r.config;
         self.spec.hyperparams = r.overrides;

@@ -300,7 +300,10 @@ mod tests {
         }
         // 5 degrees of freedom: P(chi^2 > 20.5) = 0.001 for a sampler that is right.
         let stat = chi_square(&counts, &expected);
-        assert!(stat < 20.5, "chi-square {stat:.1}: {counts:?} vs {expected:?}");
+        assert!(
+            stat < 20.5,
+            "chi-square {stat:.1}: {counts:?} vs {expected:?}"
+        );
     }
 
     #[test]
