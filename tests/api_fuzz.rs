@@ -676,6 +676,8 @@ enum Rule {
     EntCoef,
     /// "auto" or a number in [-1000, 1000].
     TargetEntropy,
+    /// -1, or a whole number in [lo, hi] (DQN's gradient_steps, as SB3's).
+    WholeOrAll(f64, f64),
 }
 
 const GOAL_STRATEGIES: &[&str] = &["future", "final", "episode"];
@@ -704,7 +706,7 @@ fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
         ("tau", true) => full(Number(1e-6, 1.0)),
         ("train_freq", true) => cheap(Whole(1.0, 1e6), 1.0, 1e6),
         // DQN also takes SB3's -1 (one per environment step of a round).
-        ("gradient_steps", true) if algo == "dqn" => None,
+        ("gradient_steps", true) if algo == "dqn" => cheap(WholeOrAll(1.0, 1e4), 1.0, 4.0),
         ("gradient_steps", true) => cheap(Whole(1.0, 1e4), 1.0, 4.0),
         ("n_sampled_goal", true) => full(Whole(0.0, 64.0)),
         ("goal_selection_strategy", true) => full(OneOf(GOAL_STRATEGIES)),
@@ -823,6 +825,7 @@ fn rule_allows(rule: Rule, v: &Value) -> bool {
             }
         }
         Rule::TargetEntropy => word == Some("auto") || number.is_some_and(|x| x.abs() <= 1e3),
+        Rule::WholeOrAll(lo, hi) => number.is_some_and(|x| x == -1.0 || whole_in(x, lo, hi)),
     }
 }
 
@@ -874,6 +877,9 @@ fn allowed_value(rule: Rule, (lo, hi): (f64, f64)) -> BoxedStrategy<Value> {
         Rule::TargetEntropy => {
             prop_oneof![Just(text("auto")), (-1e3..=1e3f64).prop_map(num)].boxed()
         }
+        Rule::WholeOrAll(..) => {
+            prop_oneof![Just(num(-1.0)), within().prop_map(|x| num(x.round()))].boxed()
+        }
     }
 }
 
@@ -881,6 +887,7 @@ fn allowed_value(rule: Rule, (lo, hi): (f64, f64)) -> BoxedStrategy<Value> {
 fn edge_value(rule: Rule) -> BoxedStrategy<Value> {
     let (lo, hi) = match rule {
         Rule::Whole(lo, hi)
+        | Rule::WholeOrAll(lo, hi)
         | Rule::Number(lo, hi)
         | Rule::Schedule(lo, hi)
         | Rule::OptNumber(lo, hi)
@@ -4292,7 +4299,7 @@ fn fuzz(requests: u32) {
     let grpc = [connect(), connect()];
     let cat = handle.block_on(catalog(&grpc[0]));
     assert!(
-        cat.env("Pendulum-v1").is_some() && cat.algos.len() == 4,
+        cat.env("Pendulum-v1").is_some() && cat.algos.len() == 5,
         "{cat:?}"
     );
     // A hyperparameter without a rule would leave the model unable to judge its values, and

@@ -429,7 +429,11 @@ async fn every_input_error_has_its_status_code() {
             "Pendulum-v1",
         ),
         (Box::new(|s| s.env_id.clear()), "spec.env_id", "Pendulum-v1"),
-        (Box::new(|s| s.algo = "dqn".into()), "spec.algo", "sac"),
+        (
+            Box::new(|s| s.algo = "qlearning".into()),
+            "spec.algo",
+            "sac",
+        ),
         (Box::new(|s| s.total_steps = 0), "spec.total_steps", "[1, "),
         (
             Box::new(|s| s.total_steps = u64::MAX),
