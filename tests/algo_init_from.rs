@@ -14,7 +14,8 @@ fn params(pairs: &[(&str, Value)]) -> HyperParams {
         .collect()
 }
 
-/// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 2 x 128 steps).
+/// A small Pendulum spec of `algo`, learning from step 300 (PPO: rollouts of 2 x 128 steps;
+/// DQN: on CartPole's discrete actions).
 fn spec(algo: Algo) -> LearnerSpec {
     if matches!(algo, Algo::A2c | Algo::Reinforce) {
         // The categorical learners on Gymnasium's discrete CartPole.
@@ -37,10 +38,17 @@ fn spec(algo: Algo) -> LearnerSpec {
             ("buffer_size", json!(5000)),
         ])),
     }
+    let (env_id, env_params) = match algo {
+        Algo::Dqn => (
+            "CartPole-v1",
+            Params::from([("continuous".into(), dojo_envs::ParamValue::Bool(false))]),
+        ),
+        _ => ("Pendulum-v1", Params::new()),
+    };
     LearnerSpec {
         algo,
-        env_id: "Pendulum-v1".into(),
-        env_params: Params::new(),
+        env_id: env_id.into(),
+        env_params,
         hyperparams,
         seed: 5,
         total_steps: 1000,

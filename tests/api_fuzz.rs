@@ -695,12 +695,14 @@ enum Rule {
     EntCoef,
     /// "auto" or a number in [-1000, 1000].
     TargetEntropy,
+    /// -1, or a whole number in [lo, hi] (DQN's gradient_steps, as SB3's).
+    WholeOrAll(f64, f64),
 }
 
 const GOAL_STRATEGIES: &[&str] = &["future", "final", "episode"];
 
 /// The algorithms whose hyperparameter rules and costs this model has.
-const MODELLED_ALGOS: &[&str] = &["ddpg", "td3", "sac", "ppo"];
+const MODELLED_ALGOS: &[&str] = &["ddpg", "td3", "sac", "ppo", "dqn"];
 
 /// The rule of `name` for `algo`, and the part of its range a small job keeps to.
 fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
@@ -725,10 +727,23 @@ fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
         ("learning_starts", true) => cheap(Whole(0.0, u64::MAX as f64), 0.0, 1e6),
         ("tau", true) => full(Number(1e-6, 1.0)),
         ("train_freq", true) => cheap(Whole(1.0, 1e6), 1.0, 1e6),
+        // DQN also takes SB3's -1 (one per environment step of a round).
+        ("gradient_steps", true) if algo == "dqn" => cheap(WholeOrAll(1.0, 1e4), 1.0, 4.0),
         ("gradient_steps", true) => cheap(Whole(1.0, 1e4), 1.0, 4.0),
         ("n_sampled_goal", true) => full(Whole(0.0, 64.0)),
         ("goal_selection_strategy", true) => full(OneOf(GOAL_STRATEGIES)),
         ("normalize", true) => full(Flag),
+        _ if algo == "dqn" => match name {
+            "target_update_interval" => full(Whole(1.0, 1e8)),
+            "exploration_fraction" | "exploration_initial_eps" | "exploration_final_eps" => {
+                full(Number(0.0, 1.0))
+            }
+            "prioritized_replay_alpha" | "prioritized_replay_beta0" => full(Number(0.0, 1.0)),
+            "prioritized_replay_eps" => full(Number(1e-12, 1.0)),
+            "max_grad_norm" => full(Number(1e-8, 1e6)),
+            "double_q" | "dueling" | "prioritized_replay" => full(Flag),
+            _ => None,
+        },
         _ if algo == "sac" => match name {
             "ent_coef" => full(EntCoef),
             "target_update_interval" => full(Whole(1.0, 1e6)),
@@ -832,6 +847,7 @@ fn rule_allows(rule: Rule, v: &Value) -> bool {
             }
         }
         Rule::TargetEntropy => word == Some("auto") || number.is_some_and(|x| x.abs() <= 1e3),
+        Rule::WholeOrAll(lo, hi) => number.is_some_and(|x| x == -1.0 || whole_in(x, lo, hi)),
     }
 }
 
@@ -883,6 +899,9 @@ fn allowed_value(rule: Rule, (lo, hi): (f64, f64)) -> BoxedStrategy<Value> {
         Rule::TargetEntropy => {
             prop_oneof![Just(text("auto")), (-1e3..=1e3f64).prop_map(num)].boxed()
         }
+        Rule::WholeOrAll(..) => {
+            prop_oneof![Just(num(-1.0)), within().prop_map(|x| num(x.round()))].boxed()
+        }
     }
 }
 
@@ -890,6 +909,7 @@ fn allowed_value(rule: Rule, (lo, hi): (f64, f64)) -> BoxedStrategy<Value> {
 fn edge_value(rule: Rule) -> BoxedStrategy<Value> {
     let (lo, hi) = match rule {
         Rule::Whole(lo, hi)
+        | Rule::WholeOrAll(lo, hi)
         | Rule::Number(lo, hi)
         | Rule::Schedule(lo, hi)
         | Rule::OptNumber(lo, hi)
@@ -1834,6 +1854,12 @@ fn changeable(algo: &str) -> &'static [&'static str] {
     match algo {
         "ddpg" | "td3" => &["learning_rate", "tau", "noise_std"],
         "sac" => &["learning_rate", "tau", "ent_coef", "target_entropy"],
+        "dqn" => &[
+            "learning_rate",
+            "exploration_fraction",
+            "exploration_final_eps",
+            "target_update_interval",
+        ],
         "ppo" => &[
             "learning_rate",
             "clip_range",
@@ -4225,8 +4251,8 @@ async fn catalog(grpc: &Grpc<Channel>) -> Catalog {
         .expect("ListAlgorithms")
         .algorithms
         .into_iter()
-        // Only the algorithms this model knows the rules of; the discrete learners (a2c,
-        // reinforce) are not modelled yet, so the fuzzer starts no jobs of them.
+        // Only the algorithms this model knows the rules of; a2c and reinforce are not
+        // modelled yet, so the fuzzer starts no jobs of them.
         .filter(|a| MODELLED_ALGOS.contains(&a.name.as_str()))
         .map(|a| AlgoInfo {
             name: a.name,
@@ -4321,7 +4347,7 @@ fn fuzz(requests: u32) {
     let grpc = [connect(), connect()];
     let cat = handle.block_on(catalog(&grpc[0]));
     assert!(
-        cat.env("Pendulum-v1").is_some() && cat.algos.len() == 4,
+        cat.env("Pendulum-v1").is_some() && cat.algos.len() == 5,
         "{cat:?}"
     );
     // A hyperparameter without a rule would leave the model unable to judge its values, and

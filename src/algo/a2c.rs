@@ -61,7 +61,7 @@ use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::normalize::ObsNormalizer;
 use super::off_policy::finite;
-use super::on_policy::{self, EpisodeLog, discrete_actions, hex_decode, hex_encode};
+use super::on_policy::{self, EpisodeLog, hex_decode, hex_encode};
 use super::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, forward_flops, sizes};
 use super::ppo::{ActivationFn, explained_variance, normalize, value_loss_backward};
 use super::{Interrupt, LearnError, Learner, LearnerSpec};
@@ -116,7 +116,8 @@ pub struct A2cConfig {
     /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
     /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
     /// CPU has AMX-BF16). Resolved when the run starts; the checkpoint keeps the resolved
-    /// value. Default "auto".
+    /// value. Default "f32": bf16 was not measured to learn as well here (DQN on the same small
+    /// networks did not), and "auto" is the default only where it was (issue 14's rule).
     #[serde(default)]
     pub precision: Precision,
 }
@@ -140,7 +141,7 @@ impl Default for A2cConfig {
             ortho_init: true,
             normalize: false,
             workers: 1,
-            precision: Precision::Auto,
+            precision: Precision::F32,
         }
     }
 }
@@ -494,7 +495,7 @@ impl A2c {
         let mut rng = LearnRng::seed_from_u64(spec.seed);
         let n = config.n_envs;
         let env_spec = dojo_envs::spec(&spec.env_id, &spec.env_params)?;
-        let n_actions = discrete_actions("a2c", &env_spec)?;
+        let n_actions = super::discrete_actions(super::Algo::A2c, &env_spec)?;
         let d = env_spec.observation_space.dim();
         let mut policy = policy_network(d, n_actions, &config, &mut rng)?;
         let mut value = value_network(d, &config, &mut rng)?;

@@ -544,8 +544,8 @@ pub fn params<const N: usize>(pairs: [(&str, Value); N]) -> HyperParams {
 #[cfg(test)]
 mod tests {
     use super::super::{
-        a2c::A2cConfig, ddpg::DdpgConfig, ppo::PpoConfig, reinforce::ReinforceConfig,
-        sac::SacConfig, td3::Td3Config,
+        a2c::A2cConfig, ddpg::DdpgConfig, dqn::DqnConfig, ppo::PpoConfig,
+        reinforce::ReinforceConfig, sac::SacConfig, td3::Td3Config,
     };
     use super::*;
     use serde_json::json;
@@ -571,6 +571,7 @@ mod tests {
         every_field_is_declared::<PpoConfig>();
         every_field_is_declared::<A2cConfig>();
         every_field_is_declared::<ReinforceConfig>();
+        every_field_is_declared::<DqnConfig>();
     }
 
     fn error<C: Config>(overrides: &[(&str, Value)]) -> String {

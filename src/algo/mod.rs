@@ -12,6 +12,8 @@
 //!   vectorised environments; A3C as `workers = N` threads sharing the global weights.
 //! - [`reinforce`]: Monte-Carlo policy gradient (Williams 1992) for discrete actions, with an
 //!   optional learned baseline.
+//! - [`dqn`]: DQN (Mnih et al. 2015) on discrete actions, with Double DQN, the dueling
+//!   network and prioritised replay as options.
 //!
 //! A learner advances in small units ([`Learner::step`]: one environment step plus the gradient
 //! updates due after it), so the job runner can stop, checkpoint and report between units.
@@ -20,6 +22,7 @@
 pub mod a2c;
 pub mod categorical;
 pub mod ddpg;
+pub mod dqn;
 mod error;
 pub mod hyper;
 mod interrupt;
@@ -63,15 +66,18 @@ pub enum Algo {
     A2c,
     /// Monte-Carlo policy gradient, discrete actions.
     Reinforce,
+    /// Deep Q-Network (discrete actions).
+    Dqn,
 }
 
 impl Algo {
     /// Every algorithm, in the order listings show them.
-    pub const ALL: [Algo; 6] = [
+    pub const ALL: [Algo; 7] = [
         Algo::Ddpg,
         Algo::Td3,
         Algo::Sac,
         Algo::Ppo,
+        Algo::Dqn,
         Algo::A2c,
         Algo::Reinforce,
     ];
@@ -80,7 +86,7 @@ impl Algo {
     pub fn action_spaces(self) -> &'static [&'static str] {
         match self {
             Algo::Ddpg | Algo::Td3 | Algo::Sac | Algo::Ppo => &["box"],
-            Algo::A2c | Algo::Reinforce => &["discrete"],
+            Algo::Dqn | Algo::A2c | Algo::Reinforce => &["discrete"],
         }
     }
 
@@ -93,6 +99,7 @@ impl Algo {
             Algo::Ppo => "ppo",
             Algo::A2c => "a2c",
             Algo::Reinforce => "reinforce",
+            Algo::Dqn => "dqn",
         }
     }
 }
@@ -219,6 +226,34 @@ pub fn box_actions(
     }
 }
 
+/// The number of `env`'s discrete actions, for an algorithm that chooses among them; the
+/// discrete learners call this before building anything, so a box is refused by name.
+pub fn discrete_actions(algo: Algo, env: &dojo_envs::EnvSpec) -> Result<usize, LearnError> {
+    match &env.action_space {
+        dojo_envs::ActionSpace::Discrete(d) if d.n >= 1 => Ok(d.n),
+        other => Err(LearnError::Incompatible {
+            algo: algo.name(),
+            env: env.id.clone(),
+            reason: format!(
+                "its actions are {}, and {algo} needs discrete actions (a Discrete(n)); a \
+                 continuous environment may have a discrete form (CartPole-v1 with continuous = \
+                 false, LunarLander-v3)",
+                other.describe()
+            ),
+        }),
+    }
+}
+
+/// Refuses an environment whose kind of action space `algo` does not run on
+/// ([`Algo::action_spaces`]).
+fn check_action_space(algo: Algo, env: &dojo_envs::EnvSpec) -> Result<(), LearnError> {
+    if algo.action_spaces().contains(&"discrete") {
+        discrete_actions(algo, env).map(drop)
+    } else {
+        box_actions(algo, env).map(drop)
+    }
+}
+
 /// The hyperparameters a running job of `algo` may change (UpdateJob).
 pub fn changeable_hyperparameters(algo: Algo) -> &'static [&'static str] {
     use hyper::Config;
@@ -229,6 +264,7 @@ pub fn changeable_hyperparameters(algo: Algo) -> &'static [&'static str] {
         Algo::Ppo => ppo::PpoConfig::CHANGEABLE,
         Algo::A2c => a2c::A2cConfig::CHANGEABLE,
         Algo::Reinforce => reinforce::ReinforceConfig::CHANGEABLE,
+        Algo::Dqn => dqn::DqnConfig::CHANGEABLE,
     }
 }
 
@@ -258,6 +294,7 @@ pub fn check_update(
         Algo::Ppo => run::<ppo::PpoConfig>(spec, changes),
         Algo::A2c => run::<a2c::A2cConfig>(spec, changes),
         Algo::Reinforce => run::<reinforce::ReinforceConfig>(spec, changes),
+        Algo::Dqn => run::<dqn::DqnConfig>(spec, changes),
     }
 }
 
@@ -270,6 +307,7 @@ pub fn build(spec: LearnerSpec) -> Result<Box<dyn Learner>, LearnError> {
         Algo::Ppo => Box::new(ppo::Ppo::new(spec)?),
         Algo::A2c => Box::new(a2c::A2c::new(spec)?),
         Algo::Reinforce => Box::new(reinforce::Reinforce::new(spec)?),
+        Algo::Dqn => Box::new(dqn::Dqn::new(spec)?),
     })
 }
 
@@ -283,6 +321,7 @@ pub fn restore(bytes: &[u8]) -> Result<Box<dyn Learner>, LearnError> {
         Algo::Ppo => Box::new(ppo::Ppo::restore(spec, &state)?),
         Algo::A2c => Box::new(a2c::A2c::restore(spec, &state)?),
         Algo::Reinforce => Box::new(reinforce::Reinforce::restore(spec, &state)?),
+        Algo::Dqn => Box::new(dqn::Dqn::restore(spec, &state)?),
     })
 }
 
@@ -298,6 +337,7 @@ pub fn shaping_hyperparameters(algo: Algo, replay_buffer: bool) -> Vec<&'static 
         Algo::Ppo => ppo::PpoConfig::SHAPING,
         Algo::A2c => a2c::A2cConfig::SHAPING,
         Algo::Reinforce => reinforce::ReinforceConfig::SHAPING,
+        Algo::Dqn => dqn::DqnConfig::SHAPING,
     }
     .to_vec();
     if replay_buffer {
@@ -414,6 +454,11 @@ pub fn init_from(
             learner.inherit(&state)?;
             Box::new(learner)
         }
+        Algo::Dqn => {
+            let mut learner = dqn::Dqn::new(spec)?;
+            learner.inherit(&state, replay_buffer)?;
+            Box::new(learner)
+        }
     })
 }
 
@@ -426,6 +471,7 @@ pub fn default_hyperparams(algo: Algo) -> serde_json::Value {
         Algo::Ppo => serde_json::to_value(ppo::PpoConfig::default()),
         Algo::A2c => serde_json::to_value(a2c::A2cConfig::default()),
         Algo::Reinforce => serde_json::to_value(reinforce::ReinforceConfig::default()),
+        Algo::Dqn => serde_json::to_value(dqn::DqnConfig::default()),
     };
     value.unwrap_or_default()
 }
@@ -443,6 +489,7 @@ pub fn check_hyperparameter_names<'n>(
         Algo::Ppo => hyper::check_names::<ppo::PpoConfig>(names),
         Algo::A2c => hyper::check_names::<a2c::A2cConfig>(names),
         Algo::Reinforce => hyper::check_names::<reinforce::ReinforceConfig>(names),
+        Algo::Dqn => hyper::check_names::<dqn::DqnConfig>(names),
     }
 }
 
@@ -456,6 +503,7 @@ pub fn preset(algo: Algo, env_id: &str) -> HyperParams {
         Algo::Ppo => ppo::PpoConfig::preset(env_id),
         Algo::A2c => a2c::A2cConfig::preset(env_id),
         Algo::Reinforce => reinforce::ReinforceConfig::preset(env_id),
+        Algo::Dqn => dqn::DqnConfig::preset(env_id),
     }
 }
 
@@ -477,10 +525,7 @@ pub struct Resolved {
 /// Checks a spec (environment, parameters, hyperparameters) without allocating the learner.
 pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
     let env = dojo_envs::spec(&spec.env_id, &spec.env_params)?;
-    // The categorical learners refuse box spaces in their own arms below.
-    if !matches!(spec.algo, Algo::A2c | Algo::Reinforce) {
-        box_actions(spec.algo, &env)?;
-    }
+    check_action_space(spec.algo, &env)?;
     let (d, a) = (env.observation_space.dim(), env.action_space.dim());
     // The replay buffer, and the hindsight index beside it on goal environments.
     let replay = |n: usize, n_sampled_goal: u32| {
@@ -522,7 +567,7 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         }
         Algo::A2c => {
             let c: a2c::A2cConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            let n = on_policy::discrete_actions("a2c", &env)?;
+            let n = discrete_actions(Algo::A2c, &env)?;
             let one = crate::buffer::RolloutBuffer::bytes_for(c.n_steps, c.n_envs, d, 1);
             let buffer = c.workers as u64 * one as u64;
             let model = a2c::A2c::model_bytes(&c, d, n);
@@ -531,11 +576,20 @@ pub fn resolve(spec: &LearnerSpec) -> Result<Resolved, LearnError> {
         }
         Algo::Reinforce => {
             let c: reinforce::ReinforceConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
-            let n = on_policy::discrete_actions("reinforce", &env)?;
+            let n = discrete_actions(Algo::Reinforce, &env)?;
             let limit = reinforce::Reinforce::episode_limit(&env)?;
             let buffer = reinforce::Reinforce::buffer_bytes(&c, d, limit);
             let model = reinforce::Reinforce::model_bytes(&c, d, n, limit);
             let flops = reinforce::Reinforce::update_flops(&c, d, n, limit);
+            (serde_json::to_value(c), buffer, model, flops)
+        }
+        Algo::Dqn => {
+            // One f32 per action: its index.
+            let c: dqn::DqnConfig = hyper::resolve(&spec.env_id, &spec.hyperparams)?;
+            let n = discrete_actions(Algo::Dqn, &env)?;
+            let buffer = replay(c.buffer_size, 0) + dqn::Dqn::priority_bytes(&c);
+            let model = dqn::Dqn::model_bytes(&c, d, n);
+            let flops = dqn::Dqn::update_flops(&c, d, n);
             (serde_json::to_value(c), buffer, model, flops)
         }
     };

@@ -4,7 +4,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use dojo_envs::{EnvSpec, ResetOptions, make};
+use dojo_envs::{ResetOptions, make};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -54,23 +54,6 @@ impl EpisodeLog {
             steps_per_sec: 0.0,
             losses: BTreeMap::new(),
         }
-    }
-}
-
-/// The number of actions of `env`'s discrete action space; a box space is
-/// [`LearnError::Incompatible`], since a categorical policy cannot act in it.
-pub fn discrete_actions(algo: &'static str, env: &EnvSpec) -> Result<usize, LearnError> {
-    match env.action_space.as_discrete() {
-        Some(d) if d.n >= 1 => Ok(d.n),
-        _ => Err(LearnError::Incompatible {
-            algo,
-            env: env.id.to_string(),
-            reason: format!(
-                "{algo} has a categorical policy for discrete action spaces, and this \
-                 environment's actions are a box (use ppo, sac or td3 there, or the environment's \
-                 discrete form, e.g. CartPole-v1 with continuous = false)"
-            ),
-        }),
     }
 }
 

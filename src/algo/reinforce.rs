@@ -45,7 +45,7 @@ use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::finite;
-use super::on_policy::{self, EpisodeLog, discrete_actions};
+use super::on_policy::{self, EpisodeLog};
 use super::policy::{
     MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, forward_flops, sizes, trained_bytes,
 };
@@ -89,7 +89,8 @@ pub struct ReinforceConfig {
     pub ortho_init: bool,
     /// Arithmetic of the matrix products: "f32", "bf16" (bf16 operands and f32 accumulation
     /// on the AMX tiles, for layers at least 16 wide on both sides) or "auto" (bf16 where the
-    /// CPU has AMX-BF16). Resolved when the run starts. Default "auto".
+    /// CPU has AMX-BF16). Resolved when the run starts. Default "f32": bf16 was not measured to
+    /// learn as well here, and "auto" is the default only where it was (issue 14's rule).
     #[serde(default)]
     pub precision: Precision,
 }
@@ -108,7 +109,7 @@ impl Default for ReinforceConfig {
             net_arch: vec![256, 256],
             activation_fn: ActivationFn::Relu,
             ortho_init: false,
-            precision: Precision::Auto,
+            precision: Precision::F32,
         }
     }
 }
@@ -315,7 +316,7 @@ impl Reinforce {
             .map(|_| make(&spec.env_id, &spec.env_params))
             .collect::<Result<Vec<_>, _>>()?;
         let env_spec = envs[0].spec().clone();
-        let n_actions = discrete_actions("reinforce", &env_spec)?;
+        let n_actions = super::discrete_actions(super::Algo::Reinforce, &env_spec)?;
         let limit = Self::episode_limit(&env_spec)?;
         let d = env_spec.observation_space.dim();
         let mut policy = network(d, n_actions, Init::sb3_policy(), &config, &mut rng)?;

@@ -625,6 +625,10 @@ fn algo_summary(a: Algo) -> &'static str {
             "REINFORCE (Williams 1992) for discrete actions: Monte-Carlo policy gradient over \
              whole episodes, optional learned state-value baseline"
         }
+        Algo::Dqn => {
+            "Deep Q-Network (Mnih et al. 2015) on discrete actions: epsilon-greedy, target \
+             network, Huber loss; optional Double DQN, dueling network and prioritised replay"
+        }
     }
 }
 

@@ -201,7 +201,7 @@ impl RunPlan {
             },
             // Whole episodes: one unit, however long its episodes are.
             Algo::Reinforce => 1,
-            Algo::Sac | Algo::Td3 | Algo::Ddpg => {
+            Algo::Sac | Algo::Td3 | Algo::Ddpg | Algo::Dqn => {
                 const QUICK: u64 = 2_000;
                 hyperparams.insert("learning_starts".into(), (QUICK * 3 / 4).into());
                 hyperparams.insert("buffer_size".into(), QUICK.into());
