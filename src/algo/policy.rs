@@ -3,7 +3,6 @@
 //! and [`Policy`], a trained policy of any learner on its own.
 
 use dojo_envs::{ActionSpace, BoxSpace};
-use rand::RngExt;
 
 use crate::nn::{Activation, Adam, Init, Mlp, NnError, Precision};
 
@@ -262,25 +261,6 @@ pub fn argmax(values: &[f32]) -> usize {
     best
 }
 
-/// A draw from `softmax(logits)` by inverting the cumulative distribution at one uniform
-/// number; computed relative to the largest logit so no exponential overflows.
-pub fn sample_logits(logits: &[f32], rng: &mut LearnRng) -> usize {
-    let top = logits[argmax(logits)];
-    let total: f32 = logits.iter().map(|l| (l - top).exp()).sum();
-    let mut u = rng.random::<f32>() * total;
-    for (i, l) in logits.iter().enumerate() {
-        u -= (l - top).exp();
-        if u < 0.0 {
-            return i;
-        }
-    }
-    // Rounding can leave a sliver at the end: it belongs to the last action with mass.
-    logits
-        .iter()
-        .rposition(|l| (l - top).exp() > 0.0)
-        .unwrap_or(0)
-}
-
 /// A trained policy on its own: the actor network and what is needed to turn an observation
 /// into an environment action. Cheap to clone, so a job can keep its best one.
 #[derive(Debug, Clone)]
@@ -337,7 +317,10 @@ impl Policy {
                 let k = if deterministic {
                     argmax(&out)
                 } else {
-                    sample_logits(&out, rng)
+                    // The sampler training draws with, so a seed gives the same action.
+                    let mut log_probs = vec![0.0; out.len()];
+                    super::categorical::log_softmax(&out, &mut log_probs);
+                    super::categorical::sample(&log_probs, rng)
                 };
                 return Ok(vec![k as f32]);
             }
