@@ -61,7 +61,7 @@ use super::metrics::{EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::normalize::ObsNormalizer;
 use super::off_policy::finite;
-use super::on_policy::{self, EpisodeLog, hex_decode, hex_encode};
+use super::on_policy::{EpisodeLog, hex_decode, hex_encode};
 use super::policy::{MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, forward_flops, sizes};
 use super::ppo::{ActivationFn, explained_variance, normalize, value_loss_backward};
 use super::{Interrupt, LearnError, Learner, LearnerSpec};
@@ -926,14 +926,16 @@ impl Learner for A2c {
         // The policy that leaves training computes in f32 (see `Mlp::f32_copy`).
         let policy = self.global.policy.f32_copy();
         let mut cache = MlpCache::new(&policy, 1);
-        on_policy::evaluate(
+        super::off_policy::evaluate(
             &self.spec,
             self.total_steps(),
             episodes,
             seed,
             self.global.normalizer.as_ref(),
             interrupt,
-            |obs| categorical::argmax(policy.forward(&mut cache, obs, 1)),
+            |obs, action| {
+                action[0] = categorical::argmax(policy.forward(&mut cache, obs, 1)) as f32
+            },
         )
     }
 

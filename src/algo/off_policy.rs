@@ -107,7 +107,8 @@ struct Progress {
 enum Actions {
     /// Reals in `[-1, 1]`, scaled into the environment's box (SAC, TD3, DDPG).
     Box(BoxSpace),
-    /// An index in `0..n`, stored and sent as one f32 (DQN).
+    /// An index in `0..n`, stored and sent as one f32 (DQN, and in evaluations A2C and
+    /// REINFORCE).
     Discrete(usize),
 }
 
@@ -115,9 +116,11 @@ impl Actions {
     /// The actions `spec`'s algorithm takes on `env`; a space it cannot act in is refused
     /// by name ([`super::box_actions`], [`super::discrete_actions`]).
     fn of(spec: &LearnerSpec, env: &EnvSpec) -> Result<Self, LearnError> {
-        Ok(match spec.algo {
-            super::Algo::Dqn => Actions::Discrete(super::discrete_actions(super::Algo::Dqn, env)?),
-            algo => Actions::Box(super::box_actions(algo, env)?),
+        let algo = spec.algo;
+        Ok(if algo.action_spaces().contains(&"discrete") {
+            Actions::Discrete(super::discrete_actions(algo, env)?)
+        } else {
+            Actions::Box(super::box_actions(algo, env)?)
         })
     }
 

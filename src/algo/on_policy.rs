@@ -1,17 +1,13 @@
-//! What the discrete on-policy learners (REINFORCE, A2C) share around their losses: the episode
-//! statistics a checkpoint carries, the refusal of action spaces they cannot act in, their
-//! deterministic evaluation, and the hex form of environment state in checkpoint metadata.
+//! What the on-policy learners share around their losses: the episode statistics a checkpoint
+//! carries (REINFORCE, A2C), and the hex form of environment state in checkpoint metadata
+//! (also PPO's). Evaluation is the off-policy learners' `off_policy::evaluate`.
 
 use std::collections::{BTreeMap, VecDeque};
 
-use dojo_envs::{ResetOptions, make};
-use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::metrics::{EpisodeMetrics, EvalMetrics};
-use super::noise::LearnRng;
-use super::normalize::ObsNormalizer;
-use super::{Interrupt, LearnError, LearnerSpec};
+use super::LearnError;
+use super::metrics::EpisodeMetrics;
 
 /// Episode counters and the running statistics reported with each finished episode.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -55,52 +51,6 @@ impl EpisodeLog {
             losses: BTreeMap::new(),
         }
     }
-}
-
-/// Runs deterministic evaluation episodes of a discrete `policy` (observation as the network
-/// sees it -> action index) on a fresh environment, abandoned between two steps once
-/// `interrupt` is due. Episode seeds come from `seed` as in the continuous learners'
-/// evaluation, so the same seed gives the same starts.
-pub fn evaluate(
-    spec: &LearnerSpec,
-    total_steps: u64,
-    episodes: u32,
-    seed: u64,
-    normalizer: Option<&ObsNormalizer>,
-    interrupt: &Interrupt,
-    mut policy: impl FnMut(&[f32]) -> usize,
-) -> Result<EvalMetrics, LearnError> {
-    let mut env = make(&spec.env_id, &spec.env_params)?;
-    let d = env.spec().observation_space.dim();
-    let mut seeds = LearnRng::seed_from_u64(seed);
-    let (mut obs, mut seen) = (vec![0.0; d], vec![0.0; d]);
-    let (mut returns, mut steps) = (Vec::with_capacity(episodes as usize), 0u64);
-    for _ in 0..episodes {
-        obs.copy_from_slice(env.reset(Some(seeds.next_u64()), &ResetOptions::default())?);
-        let mut ret = 0.0;
-        loop {
-            interrupt.check()?;
-            match normalizer {
-                Some(norm) => norm.normalize(&obs, &mut seen),
-                None => seen.copy_from_slice(&obs),
-            }
-            let action = policy(&seen) as f32;
-            let step = env.step(&[action])?;
-            steps += 1;
-            ret += step.reward;
-            obs.copy_from_slice(step.observation);
-            if step.done() {
-                break;
-            }
-        }
-        returns.push(ret);
-    }
-    Ok(EvalMetrics::from_episodes(
-        total_steps,
-        &returns,
-        steps,
-        None,
-    ))
 }
 
 /// Bytes as lowercase hex, for environment state in a checkpoint's JSON metadata.

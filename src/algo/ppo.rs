@@ -44,6 +44,7 @@ use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::{LearnRng, standard_normal};
 use super::off_policy::{self, finite};
+use super::on_policy::{hex_decode, hex_encode};
 use super::policy::{
     MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, forward_flops, sizes, trained_bytes,
     unscale_action,
@@ -1194,32 +1195,6 @@ impl Learner for Ppo {
     fn set_total_steps(&mut self, total_steps: u64) {
         self.spec.total_steps = total_steps;
     }
-}
-
-/// Bytes as lowercase hex, for the environment state in the checkpoint's JSON metadata.
-fn hex_encode(bytes: &[u8]) -> String {
-    const DIGITS: &[u8; 16] = b"0123456789abcdef";
-    let mut s = String::with_capacity(2 * bytes.len());
-    for &b in bytes {
-        s.push(char::from(DIGITS[usize::from(b >> 4)]));
-        s.push(char::from(DIGITS[usize::from(b & 15)]));
-    }
-    s
-}
-
-/// The inverse of [`hex_encode`]; malformed text is a checkpoint error.
-fn hex_decode(text: &str) -> Result<Vec<u8>, LearnError> {
-    let bad = || LearnError::bad_checkpoint("env_state is not hex");
-    if !text.len().is_multiple_of(2) {
-        return Err(bad());
-    }
-    text.as_bytes()
-        .chunks_exact(2)
-        .map(|pair| {
-            let digit = |c: u8| char::from(c).to_digit(16).ok_or_else(bad);
-            Ok((digit(pair[0])? * 16 + digit(pair[1])?) as u8)
-        })
-        .collect()
 }
 
 #[cfg(test)]

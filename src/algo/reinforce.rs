@@ -45,7 +45,7 @@ use super::hyper::{self, Change, Config, HyperParams, Schedule, Validator};
 use super::metrics::{EpisodeMetrics, EvalMetrics, MetricsSink};
 use super::noise::LearnRng;
 use super::off_policy::finite;
-use super::on_policy::{self, EpisodeLog};
+use super::on_policy::EpisodeLog;
 use super::policy::{
     MAX_HIDDEN_LAYERS, MAX_WIDTH, Policy, PolicyHead, forward_flops, sizes, trained_bytes,
 };
@@ -589,14 +589,16 @@ impl Learner for Reinforce {
     ) -> Result<EvalMetrics, LearnError> {
         let policy = self.policy.f32_copy();
         let mut cache = MlpCache::new(&policy, 1);
-        on_policy::evaluate(
+        super::off_policy::evaluate(
             &self.spec,
             self.total_steps(),
             episodes,
             seed,
             None,
             interrupt,
-            |obs| categorical::argmax(policy.forward(&mut cache, obs, 1)),
+            |obs, action| {
+                action[0] = categorical::argmax(policy.forward(&mut cache, obs, 1)) as f32
+            },
         )
     }
 
