@@ -237,7 +237,7 @@ impl Manager {
             pending_changes: Vec::new(),
             submitted_spec: None,
             early_stop: EarlyStopState::default(),
-            init_from_step: init.as_ref().map_or(0, |c| c.step),
+            init_from_step: init.as_ref().map_or(0, |c| c.found.step),
         };
         let submitted = Event {
             seq: 1,
@@ -251,14 +251,17 @@ impl Manager {
         // history, or not at all.
         let id = self.shared.store.insert_job(&mut record, &submitted)?;
         if let Some(init) = &init
-            && let Err(e) = self.shared.store.keep_init_checkpoint(id, &init.path)
+            && let Err(e) = self
+                .shared
+                .store
+                .keep_init_checkpoint(id, &init.found.path, &init.file)
         {
             // The runner falls back to the source's file, which is there unless the source's
             // retention removes it before this job starts.
             eprintln!(
                 "dojo: {} could not keep its starting checkpoint ({e}); it will read {}",
                 public_id(id),
-                init.path.display()
+                init.found.path.display()
             );
         }
         let job = Arc::new(JobHandle::new(record, submitted.seq));
@@ -288,7 +291,7 @@ impl Manager {
         &self,
         from: &InitFrom,
         valid: &Validated,
-    ) -> Result<CheckpointInfo, JobError> {
+    ) -> Result<StartingPoint, JobError> {
         let source = self.shared.job(from.job)?.record();
         let source_spec = validate(&source.spec)?.learner;
         algo::check_init_from(
@@ -301,7 +304,7 @@ impl Manager {
         .map_err(|e| {
             JobError::invalid("spec.init_from", format!("{}: {e}", public_id(from.job)))
         })?;
-        let found = self.find_checkpoint(from.job, from.checkpoint)?;
+        let (found, file) = self.open_checkpoint(from.job, from.checkpoint)?;
         if valid.spec.total_steps <= found.step {
             return Err(JobError::invalid(
                 "spec.total_steps",
@@ -314,7 +317,36 @@ impl Manager {
                 ),
             ));
         }
-        Ok(found)
+        Ok(StartingPoint { found, file })
+    }
+
+    /// [`Manager::find_checkpoint`], opened. The source job's retention may remove a
+    /// checkpoint between the listing and the opening; the choice is then made again from what
+    /// it keeps, a few times before giving up.
+    fn open_checkpoint(
+        &self,
+        id: u64,
+        choice: CheckpointChoice,
+    ) -> Result<(CheckpointInfo, std::fs::File), JobError> {
+        const RETRIES: usize = 2;
+        let mut retries = 0;
+        loop {
+            let found = self.find_checkpoint(id, choice)?;
+            match std::fs::File::open(&found.path) {
+                Ok(file) => return Ok((found, file)),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound && retries < RETRIES => {
+                    retries += 1;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                    return Err(JobError::FailedPrecondition(format!(
+                        "{}'s retention removes its checkpoints as fast as they are found; ask \
+                         again",
+                        public_id(id)
+                    )));
+                }
+                Err(e) => return Err(JobError::io(&found.path, e)),
+            }
+        }
     }
 
     /// A job's record.
@@ -349,17 +381,12 @@ impl Manager {
     /// next interruption point within it ([`Manager::wait_ended`] waits for that). Blocking:
     /// it writes to the store.
     pub fn stop(&self, id: u64) -> Result<JobRecord, JobError> {
+        const STOPPABLE: &str = "only PENDING, RUNNING and PAUSED jobs can be stopped";
         let job = self.shared.job(id)?;
+        refuse_ended(&job.record(), STOPPABLE)?;
         let mut sched = lock(&self.shared.sched);
         let record = job.record();
-        if record.state.is_terminal() {
-            return Err(JobError::FailedPrecondition(format!(
-                "{} already ended {} ({}); only PENDING, RUNNING and PAUSED jobs can be stopped",
-                public_id(id),
-                record.state,
-                record.reason
-            )));
-        }
+        refuse_ended(&record, STOPPABLE)?;
         let waiting = sched.queue.iter().position(|&q| q == id);
         // A PAUSED job is stopped at once, also while its runner, done training, still frees
         // the slot (`finished` then has nothing left to do).
@@ -408,17 +435,12 @@ impl Manager {
     /// checkpoint it has) and frees its slot ([`Manager::wait_settled`] waits for that). A
     /// PAUSED job is returned as it is. Blocking: it writes to the store.
     pub fn pause(&self, id: u64) -> Result<JobRecord, JobError> {
+        const PAUSABLE: &str = "only PENDING and RUNNING jobs can be paused";
         let job = self.shared.job(id)?;
+        refuse_ended(&job.record(), PAUSABLE)?;
         let mut sched = lock(&self.shared.sched);
         let record = job.record();
-        if record.state.is_terminal() {
-            return Err(JobError::FailedPrecondition(format!(
-                "{} already ended {} ({}); only PENDING and RUNNING jobs can be paused",
-                public_id(id),
-                record.state,
-                record.reason
-            )));
-        }
+        refuse_ended(&record, PAUSABLE)?;
         if record.state == JobState::Paused {
             return Ok(record);
         }
@@ -449,9 +471,12 @@ impl Manager {
     /// or RUNNING job is returned as it is, unless a pause of it is still under way. Blocking:
     /// it writes to the store.
     pub fn resume(&self, id: u64) -> Result<JobRecord, JobError> {
+        const RESUMABLE: &str = "only PAUSED jobs can be resumed";
         let job = self.shared.job(id)?;
+        refuse_ended(&job.record(), RESUMABLE)?;
         let mut sched = lock(&self.shared.sched);
         let record = job.record();
+        refuse_ended(&record, RESUMABLE)?;
         match record.state {
             // A StopJob reached it while it was checkpointing for the pause; `finished` ends it.
             JobState::Paused if job.stop_request() == StopRequest::User => {
@@ -469,12 +494,8 @@ impl Manager {
                 )));
             }
             JobState::Pending | JobState::Running => return Ok(record),
-            ended => {
-                return Err(JobError::FailedPrecondition(format!(
-                    "{} already ended {ended} ({}); only PAUSED jobs can be resumed",
-                    public_id(id),
-                    record.reason
-                )));
+            JobState::Succeeded | JobState::Failed | JobState::Stopped => {
+                unreachable!("refused above as ended")
             }
         }
         if sched.shutting_down {
@@ -509,20 +530,15 @@ impl Manager {
     /// from the spec. A change to what is already set records nothing. Blocking: it writes to
     /// the store.
     pub fn update(&self, id: u64, changes: &JobChanges) -> Result<JobRecord, JobError> {
+        const UPDATABLE: &str = "only PENDING, RUNNING and PAUSED jobs can be updated";
         let job = self.shared.job(id)?;
+        refuse_ended(&job.record(), UPDATABLE)?;
         let sched = lock(&self.shared.sched);
         // Taken before the record is read: the runner reads and clears pending changes under it.
         let turn = lock(&job.turn);
         let record = job.record();
         let refuse = |why: String| Err(JobError::FailedPrecondition(why));
-        if record.state.is_terminal() {
-            return refuse(format!(
-                "{} already ended {} ({}); only PENDING, RUNNING and PAUSED jobs can be updated",
-                public_id(id),
-                record.state,
-                record.reason
-            ));
-        }
+        refuse_ended(&record, UPDATABLE)?;
         let has_runner = sched.running.contains_key(&id) && record.state != JobState::Paused;
         match job.stop_request() {
             StopRequest::User => {
@@ -739,6 +755,28 @@ impl Manager {
         drop(sched);
         let _ = self.shared.shutdown.send(true);
     }
+}
+
+/// FAILED_PRECONDITION for a job that has ended, saying what it was and what `allowed` takes.
+/// An ended job never changes state again, so this holds without the scheduler's lock: a
+/// refusal checked first waits for no other job's store write.
+fn refuse_ended(record: &JobRecord, allowed: &str) -> Result<(), JobError> {
+    if !record.state.is_terminal() {
+        return Ok(());
+    }
+    Err(JobError::FailedPrecondition(format!(
+        "{} already ended {} ({}); {allowed}",
+        public_id(record.id),
+        record.state,
+        record.reason
+    )))
+}
+
+/// The checkpoint a submitted job starts from, held open from the moment StartJob found it:
+/// the source's retention may remove its name before the new job keeps it, not its contents.
+struct StartingPoint {
+    found: CheckpointInfo,
+    file: std::fs::File,
 }
 
 /// Where a job's served policy lives.

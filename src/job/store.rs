@@ -13,7 +13,7 @@
 //! being killed (it is in the WAL file), which is the durability acknowledged metrics need.
 
 use std::fs;
-use std::io::Write;
+use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -163,17 +163,27 @@ impl Store {
         self.job_dir(id).join(INIT_CHECKPOINT)
     }
 
-    /// Keeps `source` (another job's checkpoint) as job `id`'s starting point
-    /// ([`Store::init_path`]): a hard link, so it costs no space and outlives the source's
-    /// retention; a copy where the file system has no links.
-    pub fn keep_init_checkpoint(&self, id: u64, source: &Path) -> Result<(), JobError> {
+    /// Keeps `source` (another job's checkpoint, opened as `opened`) as job `id`'s starting
+    /// point ([`Store::init_path`]): a hard link, so it costs no space and outlives the
+    /// source's retention. Where the link cannot be made (a file system without links, or the
+    /// source's retention removed the name since it was opened) the open file is copied: its
+    /// contents outlive its name, so the checkpoint StartJob found is the one kept.
+    pub fn keep_init_checkpoint(
+        &self,
+        id: u64,
+        source: &Path,
+        opened: &fs::File,
+    ) -> Result<(), JobError> {
         let path = self.init_path(id);
         let dir = self.job_dir(id);
         fs::create_dir_all(&dir).map_err(|e| JobError::io(&dir, e))?;
         let _ = fs::remove_file(&path);
         if fs::hard_link(source, &path).is_err() {
-            let bytes = fs::read(source).map_err(|e| JobError::io(source, e))?;
-            return write_atomic(&path, &bytes);
+            let mut reader = opened;
+            reader
+                .seek(std::io::SeekFrom::Start(0))
+                .map_err(|e| JobError::io(source, e))?;
+            return write_atomic_with(&path, |f| std::io::copy(&mut reader, f).map(|_| ()));
         }
         sync_dir(&dir)
     }
@@ -501,6 +511,14 @@ const TMP_EXTENSION: &str = "tmp";
 /// Writes `bytes` to `path` atomically: a temporary file beside it, fsync, rename, fsync of
 /// the directory. A crash leaves either the old file or the new one, never a torn one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
+    write_atomic_with(path, |f| f.write_all(bytes))
+}
+
+/// [`write_atomic`] of what `write` puts into the temporary file.
+fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut fs::File) -> std::io::Result<()>,
+) -> Result<(), JobError> {
     let dir = path
         .parent()
         .ok_or_else(|| JobError::Corrupt(format!("{} has no parent", path.display())))?;
@@ -508,7 +526,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), JobError> {
     let tmp = path.with_extension(TMP_EXTENSION);
     let written = fs::File::create(&tmp)
         .and_then(|mut f| {
-            f.write_all(bytes)?;
+            write(&mut f)?;
             f.sync_all()
         })
         .and_then(|()| fs::rename(&tmp, path));
@@ -580,5 +598,37 @@ mod tests {
             .remove_checkpoint(&files[0])
             .expect("removing twice is done");
         assert_eq!(store.checkpoints(1, 0).expect("list").len(), 2);
+    }
+
+    #[test]
+    fn a_starting_checkpoint_is_kept_even_when_its_source_is_removed_after_it_was_found() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        let source = store.checkpoint_path(1, 4);
+        write_atomic(&source, b"the source's weights").expect("source");
+        // StartJob opens the checkpoint it found; the source's retention may then remove it
+        // before the new job's link is made.
+        let opened = fs::File::open(&source).expect("open source");
+        store
+            .remove_checkpoint(&store.checkpoints(1, 0).expect("list")[0])
+            .expect("retention");
+        assert!(!source.exists());
+        store
+            .keep_init_checkpoint(2, &source, &opened)
+            .expect("kept from the open file");
+        assert_eq!(
+            fs::read(store.init_path(2)).expect("kept"),
+            b"the source's weights"
+        );
+        // With the source in place it is a link to the same bytes.
+        write_atomic(&store.checkpoint_path(1, 8), b"later weights").expect("source");
+        let opened = fs::File::open(store.checkpoint_path(1, 8)).expect("open source");
+        store
+            .keep_init_checkpoint(3, &store.checkpoint_path(1, 8), &opened)
+            .expect("linked");
+        assert_eq!(
+            fs::read(store.init_path(3)).expect("kept"),
+            b"later weights"
+        );
     }
 }
