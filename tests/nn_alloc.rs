@@ -3,13 +3,9 @@
 //! A counting global allocator records allocations made by the current thread (so tests
 //! running in parallel do not disturb each other).
 //!
-//! With AVX-512, `nn` runs its own kernels and a batched pass allocates nothing at all. Without
-//! it, products go through gemm 0.19, whose general kernel allocates one or two small scratch
-//! buffers per call (packing space and a flag vector, in gemm-common's `gemm.rs`), freed
-//! before it returns; its crate offers no way to pass them in. There the test asserts that
-//! `nn` allocates exactly what the same gemm calls allocate when made directly, i.e. nothing
-//! of its own. Batch-1 inference, Adam (with the repacking after it), zero_grad, Polyak and
-//! clipping allocate nothing on either path.
+//! A batched pass allocates nothing on any CPU: `nn` runs its own kernels (AVX-512, or their
+//! portable form elsewhere), with every buffer in the network's cache. Batch-1 inference, Adam
+//! (with the repacking after it), zero_grad, Polyak and clipping allocate nothing either.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -61,77 +57,6 @@ fn critic(hidden: usize) -> Mlp {
     .unwrap()
 }
 
-/// Row-major strides (row, column) of an operand as `nn`'s gemm front end passes them.
-#[derive(Clone, Copy)]
-struct Strides(usize, usize);
-
-/// Allocations of one direct `gemm::gemm` call of this shape (data values do not matter).
-fn raw_gemm_allocations(
-    m: usize,
-    n: usize,
-    k: usize,
-    lhs: Strides,
-    rhs: Strides,
-    accumulate: bool,
-) -> usize {
-    let a = vec![0.5f32; m * k];
-    let b = vec![0.5f32; k * n];
-    let mut c = vec![0.0f32; m * n];
-    allocations_in(|| {
-        // SAFETY: strides describe the m x k and k x n matrices inside `a` and `b` (as the
-        // callers below construct them) and `c` is m x n row-major.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                c.as_mut_ptr(),
-                1,
-                n as isize,
-                accumulate,
-                a.as_ptr(),
-                lhs.1 as isize,
-                lhs.0 as isize,
-                b.as_ptr(),
-                rhs.1 as isize,
-                rhs.0 as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
-    })
-}
-
-/// What the products of one forward + backward (with input gradient) of `mlp` allocate
-/// inside gemm when called directly, with the shapes and strides `Dense` uses.
-fn gemm_allocations_of_pass(mlp: &Mlp, batch: usize) -> usize {
-    let mut total = 0;
-    for layer in mlp.layers() {
-        let (i, o) = (layer.in_features, layer.out_features);
-        // y = x W: x [batch, in], W [in, out].
-        total += raw_gemm_allocations(batch, o, i, Strides(i, 1), Strides(o, 1), false);
-        // dW += x^T dz: x^T is a transposed view of x, dz [batch, out].
-        total += raw_gemm_allocations(i, o, batch, Strides(1, i), Strides(o, 1), true);
-        // dx = dz W^T: W^T is a transposed view of W.
-        total += raw_gemm_allocations(batch, i, o, Strides(o, 1), Strides(1, o), false);
-    }
-    total
-}
-
-/// What one forward + backward pass may allocate: nothing with the AVX-512 kernels, else
-/// gemm's own scratch.
-fn allowed_allocations(mlp: &Mlp, batch: usize) -> usize {
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        0
-    } else {
-        gemm_allocations_of_pass(mlp, batch)
-    }
-}
-
 #[test]
 fn batched_passes_allocate_nothing_of_their_own() {
     for (hidden, batch) in [(256, 256), (64, 64), (16, 8)] {
@@ -139,28 +64,24 @@ fn batched_passes_allocate_nothing_of_their_own() {
         let mut cache = MlpCache::new(&q, batch);
         let x = vec![0.1f32; batch * 4];
         let d = vec![0.1f32; batch];
-        // The first call sets up gemm's thread-local cache; measure from the second.
-        q.forward(&mut cache, &x, batch);
-        q.backward_with_input_grad(&mut cache, &d);
-        let expected = allowed_allocations(&q, batch);
         for _ in 0..3 {
             let ours = allocations_in(|| {
                 q.forward(&mut cache, &x, batch);
                 q.backward_with_input_grad(&mut cache, &d);
             });
-            assert_eq!(ours, expected, "hidden {hidden} batch {batch}");
+            assert_eq!(ours, 0, "hidden {hidden} batch {batch}");
             let fresh = allocations_in(|| {
                 q.forward(&mut cache, &x, batch);
                 q.backward_fresh(&mut cache, &d);
             });
-            assert!(fresh <= expected, "hidden {hidden} batch {batch}");
+            assert_eq!(fresh, 0, "hidden {hidden} batch {batch}");
         }
         let mut cache2 = MlpCache::new(&q, batch);
         q.forward(&mut cache2, &x, batch);
         let critic_only = allocations_in(|| {
             q.input_grad(&mut cache2, &d);
         });
-        assert!(critic_only <= expected);
+        assert_eq!(critic_only, 0, "hidden {hidden} batch {batch}");
     }
 }
 

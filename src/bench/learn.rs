@@ -54,7 +54,8 @@ pub struct PpoRunBench {
 pub struct LearnBench {
     /// Single-core f32 GEMM rate on 256x256x256 products through the `gemm` crate.
     pub gemm: GemmBench,
-    /// The same through dojo's AVX-512 kernel with the right operand packed, as the layers
+    /// The same through dojo's kernel (AVX-512, or its portable form) with the right operand
+    /// packed, as the layers
     /// run it (absent without AVX-512).
     pub kernel: Option<GemmBench>,
     /// The same product in bf16 on the AMX tiles, f32 accumulation (what `precision = "bf16"`

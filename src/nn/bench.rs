@@ -113,12 +113,10 @@ fn time_per_call(measure: Duration, mut f: impl FnMut()) -> Timing {
     }
 }
 
-/// The rate of `size^3` f32 products through dojo's AVX-512 kernel as the layers use it (the
-/// right operand packed once, outside the timing), or `None` without AVX-512.
+/// The rate of `size^3` f32 products through dojo's kernel as the layers use it (the right
+/// operand packed once, outside the timing): its AVX-512 form, or its portable form on CPUs
+/// without AVX-512. `Option` because reports of older dojos have none.
 pub fn kernel_rate(size: usize, measure: Duration) -> Option<GemmBench> {
-    if !super::kernel::available() {
-        return None;
-    }
     let (a, b, mut c) = square_operands(size);
     let mut packed = super::kernel::Aligned::zeros(super::kernel::packed_len(size, size));
     super::kernel::pack_rows(&mut packed, &b, size, size, size, None);

@@ -20,11 +20,11 @@
 //! Two paths compute the same products:
 //! - the public methods below take only caller slices and call the `gemm` crate, one call per
 //!   panel;
-//! - the `*_packed` methods, which [`crate::nn::Mlp`] uses, run the AVX-512 kernels of
-//!   `kernel.rs` and fuse the bias, ReLU and the derivative of the layer below into the
-//!   products. They take a [`DensePack`]: the few rearrangements of the weights that the
-//!   stored form does not serve (`W^T` for input gradients, rebuilt after each change of the
-//!   weights). Without AVX-512 the pack is empty and they fall back to the first path.
+//! - the `*_packed` methods, which [`crate::nn::Mlp`] uses, run the kernels of `kernel.rs`
+//!   (AVX-512, or their portable form with the same arithmetic on other CPUs) and fuse the
+//!   bias, ReLU and the derivative of the layer below into the products. They take a
+//!   [`DensePack`]: the few rearrangements of the weights that the stored form does not serve
+//!   (`W^T` for input gradients, rebuilt after each change of the weights).
 //! - in bf16 precision (`Mlp::set_precision`), a layer at least 16 wide on both sides runs
 //!   its three products on the AMX tiles (`amx.rs`): its pack then holds `W` and `W^T` in
 //!   bf16, repacked from the f32 master weights after each change, and the products convert
@@ -48,8 +48,7 @@ fn narrow(n: usize) -> bool {
     n < 16
 }
 
-/// The rearranged weights one layer's kernels need besides the stored panels; empty (and
-/// not `ready`) when the kernels are unavailable.
+/// The rearranged weights one layer's kernels need besides the stored panels.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub(crate) struct DensePack {
     /// `W^T` (`[out, in]`) for a narrow output's dot products; empty for a wide output, whose
@@ -58,8 +57,6 @@ pub(crate) struct DensePack {
     /// For the input gradient: `W^T` in panel form for a wide input, `W` row-major for a narrow
     /// input's dot products; empty for a network without backward passes.
     input_grad: Aligned,
-    /// Whether the kernels run on this CPU.
-    ready: bool,
     /// The weights in bf16 when the layer's products run on the AMX tiles.
     bf16: Option<Bf16Weights>,
 }
@@ -193,15 +190,12 @@ impl Dense {
         !narrow(self.in_features) && !narrow(self.out_features)
     }
 
-    /// An empty-or-sized pack for this layer: sized when the AVX-512 kernels are available,
-    /// with what input gradients need if `backward`; with `bf16` (and [`Dense::runs_bf16`])
-    /// the bf16 weights instead of the f32 rearrangements.
+    /// A pack for this layer, with what input gradients need if `backward`; with `bf16` (and
+    /// [`Dense::runs_bf16`]) the bf16 weights instead of the f32 rearrangements.
     pub(crate) fn new_pack(&self, backward: bool, bf16: Option<AmxToken>) -> DensePack {
         let (n_in, n_out) = (self.in_features, self.out_features);
         if let Some(token) = bf16.filter(|_| self.runs_bf16()) {
-            // AMX-BF16 implies AVX-512 (`amx::detect` checks both), so `ready` holds too.
             return DensePack {
-                ready: kernel::available(),
                 bf16: Some(Bf16Weights {
                     token,
                     w: PackedB::new(n_in, n_out),
@@ -210,14 +204,10 @@ impl Dense {
                 ..DensePack::default()
             };
         }
-        if !kernel::available() {
-            return DensePack::default();
-        }
         let (forward, input_grad) = self.pack_lens(backward);
         DensePack {
             forward: Aligned::zeros(forward),
             input_grad: Aligned::zeros(input_grad),
-            ready: true,
             bf16: None,
         }
     }
@@ -249,7 +239,7 @@ impl Dense {
         (forward, input_grad)
     }
 
-    /// Rewrites `pack` from `params` (this layer's `[W | b]`); does nothing to an empty pack.
+    /// Rewrites `pack` from `params` (this layer's `[W | b]`).
     pub(crate) fn repack(&self, params: &[f32], pack: &mut DensePack) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let w = &params[..self.weight_len()];
@@ -259,9 +249,6 @@ impl Dense {
             if let Some(w_t) = &mut bf16.w_t {
                 w_t.fill(token, w, Source::PanelsTransposed, n_out, n_in);
             }
-            return;
-        }
-        if !pack.ready {
             return;
         }
         if !pack.forward.is_empty() {
@@ -294,9 +281,6 @@ impl Dense {
         batch: usize,
         bf16: Option<&mut PackedA>,
     ) {
-        if !pack.ready {
-            return self.forward(params, input, output, batch, 1);
-        }
         let (n_in, n_out) = (self.in_features, self.out_features);
         let b = &params[self.weight_len()..self.num_params()];
         let y = &mut output[..batch * n_out];
@@ -360,12 +344,6 @@ impl Dense {
     ) {
         let (n_in, n_out) = (self.in_features, self.out_features);
         let grads = &mut grads[..self.num_params()];
-        if !pack.ready {
-            if overwrite {
-                grads.fill(0.0);
-            }
-            return self.accumulate_param_grads(grads, input, d_pre, batch, 1);
-        }
         let (d_w, d_b) = grads.split_at_mut(self.weight_len());
         let d_pre = &d_pre[..batch * n_out];
         if overwrite {
@@ -435,7 +413,7 @@ impl Dense {
             .bf16
             .as_ref()
             .and_then(|b| Some((b.token, b.w_t.as_ref()?)));
-        if bf16_weights.is_none() && (!pack.ready || pack.input_grad.is_empty()) {
+        if bf16_weights.is_none() && pack.input_grad.is_empty() {
             self.input_grad(params, d_pre, d_x, batch, 1);
             if let Some(below) = below {
                 below

@@ -16,7 +16,8 @@
 //! Each output element is one sequential sum over the inner dimension, whatever the tile and
 //! batch size, so a row's result does not depend on which other rows are in the batch.
 //!
-//! Callers check [`available`] first; every other function here assumes AVX-512F.
+//! Each public function runs its AVX-512F form where [`avx512`] holds and its portable form
+//! (`portable.rs`, the same arithmetic in the same order) elsewhere.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -29,8 +30,9 @@ pub(crate) const NR: usize = 32;
 /// against 174 (12 rows), 163 (8 rows) and 151 (6 rows x 4 vectors).
 const MR: usize = 14;
 
-/// Whether this CPU runs the kernels here.
-pub(crate) fn available() -> bool {
+/// Whether this CPU has AVX-512F, which the `_avx512` forms here need; elsewhere the same
+/// products run in `portable.rs`.
+pub(crate) fn avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx512f")
@@ -113,7 +115,7 @@ impl Epilogue<'_> {
     /// The epilogue on one element, for the dot-product paths. Same arithmetic as the
     /// vector store.
     #[inline(always)]
-    fn scalar(&self, x: f32, dst: &mut f32, row: usize, col: usize) {
+    pub(super) fn scalar(&self, x: f32, dst: &mut f32, row: usize, col: usize) {
         *dst = match *self {
             Epilogue::Store => x,
             Epilogue::Accumulate => *dst + x,
@@ -224,12 +226,17 @@ pub(crate) fn pack_rows(
         assert!(s.len() >= n, "pack_rows: column sums too short");
     }
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); loads and stores are masked to
-    // the first `n` columns of the first `k` rows of `src` and to the panels' widths in `dst`,
-    // all inside the slices by the assertions above.
-    unsafe {
-        pack_rows_avx512(dst, src, ld, k, n, col_sums)
+    if avx512() {
+        // SAFETY: AVX-512F is present, checked just now; loads and stores are masked to
+        // the first `n` columns of the first `k` rows of `src` and to the panels' widths in `dst`,
+        // all inside the slices by the assertions above.
+        unsafe { pack_rows_avx512(dst, src, ld, k, n, col_sums) };
+        return;
     }
+    super::simd::vectorized(
+        #[inline(always)]
+        || super::portable::pack_rows(dst, src, ld, k, n, col_sums),
+    );
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -292,12 +299,17 @@ pub(crate) fn pack_transposed(dst: &mut [f32], src: &[f32], layout: Layout, k: u
         );
     }
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); every gather reads `src[c, p]`
-    // only for lanes with `c < n` and `p < k`, inside `src` by the assertion above; every store
-    // is masked to its panel's width, inside `dst`.
-    unsafe {
-        pack_transposed_avx512(dst, src, layout, k, n)
+    if avx512() {
+        // SAFETY: AVX-512F is present, checked just now; every gather reads `src[c, p]`
+        // only for lanes with `c < n` and `p < k`, inside `src` by the assertion above; every store
+        // is masked to its panel's width, inside `dst`.
+        unsafe { pack_transposed_avx512(dst, src, layout, k, n) };
+        return;
     }
+    super::simd::vectorized(
+        #[inline(always)]
+        || super::portable::pack_transposed(dst, src, layout, k, n),
+    );
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -399,12 +411,17 @@ pub(crate) fn gemm_packed(
         "gemm_packed: epilogue operand too short"
     );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); the assertions above cover
-    // every element the tiles read from `A`, `B` and the epilogue operand and every element
-    // they write to `C` (loads from a narrow last panel and stores are masked to its columns).
-    unsafe {
-        gemm_packed_avx512(c, c_layout, a, b, m, k, n, epilogue)
+    if avx512() {
+        // SAFETY: AVX-512F is present, checked just now; the assertions above cover
+        // every element the tiles read from `A`, `B` and the epilogue operand and every element
+        // they write to `C` (loads from a narrow last panel and stores are masked to its columns).
+        unsafe { gemm_packed_avx512(c, c_layout, a, b, m, k, n, epilogue) };
+        return;
     }
+    super::simd::vectorized(
+        #[inline(always)]
+        || super::portable::gemm_packed(c, c_layout, a, b, m, k, n, epilogue),
+    );
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -712,11 +729,16 @@ pub(crate) fn dot_rows(
         "dot_rows: epilogue operand too short"
     );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); loads are masked to the first
-    // `k` elements of rows that the assertions above put inside `a` and `bt`.
-    unsafe {
-        dot_rows_avx512(c, ldc, a, lda, bt, ldb, m, k, n, epilogue)
+    if avx512() {
+        // SAFETY: AVX-512F is present, checked just now; loads are masked to the first
+        // `k` elements of rows that the assertions above put inside `a` and `bt`.
+        unsafe { dot_rows_avx512(c, ldc, a, lda, bt, ldb, m, k, n, epilogue) };
+        return;
     }
+    super::simd::vectorized(
+        #[inline(always)]
+        || super::portable::dot_rows(c, ldc, a, lda, bt, ldb, m, k, n, epilogue),
+    );
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -822,11 +844,16 @@ pub(crate) fn weight_grad_narrow(
         "weight_grad_narrow: dz too short"
     );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F is present (callers check `available`); loads of `x` are masked to
-    // the first `k` elements of each row, inside `x` by the assertions above.
-    unsafe {
-        weight_grad_narrow_avx512(d_w, x, ldx, dz, ldz, batch, k, n)
+    if avx512() {
+        // SAFETY: AVX-512F is present, checked just now; loads of `x` are masked to
+        // the first `k` elements of each row, inside `x` by the assertions above.
+        unsafe { weight_grad_narrow_avx512(d_w, x, ldx, dz, ldz, batch, k, n) };
+        return;
     }
+    super::simd::vectorized(
+        #[inline(always)]
+        || super::portable::weight_grad_narrow(d_w, x, ldx, dz, ldz, batch, k, n),
+    );
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -949,9 +976,6 @@ mod tests {
 
     #[test]
     fn packed_products_match_naive_for_every_epilogue_and_layout() {
-        if !available() {
-            return;
-        }
         for &(m, k, n) in &SHAPES {
             let a = filled(m * k, 1);
             let b = filled(k * n, 2);
@@ -1035,9 +1059,6 @@ mod tests {
 
     #[test]
     fn narrow_paths_match_naive() {
-        if !available() {
-            return;
-        }
         for &(m, k, n) in &[
             (1, 1, 1),
             (5, 3, 2),
@@ -1079,9 +1100,6 @@ mod tests {
 
     #[test]
     fn column_sums_come_with_the_packing() {
-        if !available() {
-            return;
-        }
         let (k, n) = (9, 40);
         let b = filled(k * n, 8);
         let mut sums = vec![1.0; n];
@@ -1098,9 +1116,6 @@ mod tests {
 
     #[test]
     fn rows_do_not_depend_on_the_rest_of_the_batch() {
-        if !available() {
-            return;
-        }
         let (m, k, n) = (37, 50, 70);
         let a = filled(m * k, 1);
         let mut packed = vec![0.0; packed_len(k, n)];

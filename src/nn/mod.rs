@@ -74,6 +74,7 @@ mod gemm;
 mod init;
 mod kernel;
 mod mlp;
+mod portable;
 mod precision;
 mod rmsprop;
 pub mod safetensors;
