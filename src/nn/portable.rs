@@ -13,9 +13,13 @@
 
 use super::kernel::{Epilogue, Layout, NR, Strided, panel_width};
 
-/// Rows of `A` per tile: 3 rows of a 32-wide panel are 12 AVX2 accumulators, leaving registers
-/// for the panel's row and a broadcast.
-const MR: usize = 3;
+/// Rows of `A` per tile of a full panel: 4 rows of 16 columns are 8 AVX2 accumulators, with
+/// registers to spare for the panel's two vectors and a broadcast. (With 6 rows, the usual
+/// AVX2 tile, LLVM shuffled the accumulators between registers on every step: 32 against
+/// this tile's figure in `dojo bench learn`.)
+const MR: usize = 4;
+/// Columns of a full panel per tile: half of it, two AVX2 vectors.
+const NH: usize = NR / 2;
 
 /// [`super::kernel::pack_rows`].
 #[inline(always)]
@@ -80,46 +84,68 @@ pub(super) fn gemm_packed(
             w,
             epilogue,
         };
-        let mut i = 0;
-        // A full panel's width is a constant, so its column loop compiles to whole vectors.
         if w == NR {
-            while i + MR <= m {
-                out.store(c, tile::<MR, NR>(a, panel, NR, k, i), i);
-                i += MR;
-            }
-            while i < m {
-                out.store(c, tile::<1, NR>(a, panel, NR, k, i), i);
-                i += 1;
+            // A full panel in two halves, each a tile of constant width that stays in
+            // registers; every element is still one chain over `p`.
+            for off in [0, NH] {
+                let mut i = 0;
+                while i + MR <= m {
+                    out.store(c, tile_full::<MR>(a, panel, off, k, i), i, off, NH);
+                    i += MR;
+                }
+                while i < m {
+                    out.store(c, tile_full::<1>(a, panel, off, k, i), i, off, NH);
+                    i += 1;
+                }
             }
         } else {
-            while i < m {
-                out.store(c, tile::<1, NR>(a, panel, w, k, i), i);
-                i += 1;
+            for i in 0..m {
+                out.store(c, tile_narrow(a, panel, w, k, i), i, 0, w);
             }
         }
     }
 }
 
-/// `R` rows of `A` from row `row0` times a panel of width `w <= W`: each element one chain of
-/// fused multiply-adds over `p`, as a lane of the AVX-512 tile.
+/// `R` rows of `A` from row `row0` times columns `off..off + NH` of a full panel: each
+/// element one chain of fused multiply-adds over `p`, as a lane of the AVX-512 tile.
 #[inline(always)]
-fn tile<const R: usize, const W: usize>(
+fn tile_full<const R: usize>(
     a: Strided<'_>,
     panel: &[f32],
-    w: usize,
+    off: usize,
     k: usize,
     row0: usize,
-) -> [[f32; W]; R] {
-    let mut acc = [[0.0f32; W]; R];
-    for (p, b) in panel.chunks_exact(w).take(k).enumerate() {
-        for (r, acc) in acc.iter_mut().enumerate() {
-            let x = a.data[(row0 + r) * a.rs + p * a.cs];
-            for (acc, &b) in acc[..w].iter_mut().zip(b) {
+) -> [[f32; NH]; R] {
+    let mut acc = [[0.0f32; NH]; R];
+    // Each row of `A` sliced once, so the loop over `p` indexes within known bounds.
+    let reach = k.saturating_sub(1) * a.cs + 1;
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &a.data[(row0 + r) * a.rs..][..reach]);
+    for (p, row) in panel.chunks_exact(NR).take(k).enumerate() {
+        let Ok(b) = <&[f32; NH]>::try_from(&row[off..off + NH]) else {
+            unreachable!("a full panel's row holds NR columns")
+        };
+        let at = p * a.cs;
+        for (acc, a_r) in acc.iter_mut().zip(&rows) {
+            let x = a_r[at];
+            for (acc, &b) in acc.iter_mut().zip(b) {
                 *acc = x.mul_add(b, *acc);
             }
         }
     }
     acc
+}
+
+/// Row `row0` of `A` times a last panel narrower than [`NR`] (`w` columns).
+#[inline(always)]
+fn tile_narrow(a: Strided<'_>, panel: &[f32], w: usize, k: usize, row0: usize) -> [[f32; NR]; 1] {
+    let mut acc = [0.0f32; NR];
+    for (p, b) in panel.chunks_exact(w).take(k).enumerate() {
+        let x = a.data[row0 * a.rs + p * a.cs];
+        for (acc, &b) in acc[..w].iter_mut().zip(b) {
+            *acc = x.mul_add(b, *acc);
+        }
+    }
+    [acc]
 }
 
 /// Where one panel's tiles go, and what is done to them on the way.
@@ -135,51 +161,62 @@ struct Out<'a> {
 }
 
 impl Out<'_> {
-    /// Stores a tile whose top-left element is `(row0, c0)`.
+    /// Stores the first `width` columns of a tile whose top-left element is
+    /// `(row0, c0 + off)`.
     #[inline(always)]
     fn store<const R: usize, const W: usize>(
         &self,
         c: &mut [f32],
         acc: [[f32; W]; R],
         row0: usize,
+        off: usize,
+        width: usize,
     ) {
         for (r, acc) in acc.iter().enumerate() {
             let row = row0 + r;
-            let start = match self.layout {
-                Layout::Rows { ld } => row * ld + self.c0,
-                Layout::Panels => self.c0 * self.m + row * self.w,
-            };
-            let dst = &mut c[start..start + self.w];
-            for (dc, (dst, &x)) in dst.iter_mut().zip(acc.iter()).enumerate() {
-                *dst = lane(self.epilogue, x, *dst, row, self.c0 + dc);
+            let start = off
+                + match self.layout {
+                    Layout::Rows { ld } => row * ld + self.c0,
+                    Layout::Panels => self.c0 * self.m + row * self.w,
+                };
+            let dst = &mut c[start..start + width];
+            let col0 = self.c0 + off;
+            // The epilogue chosen once per row, each arm its own loop that vectorises (per
+            // element it cost a third of a 256x256 SAC update), with the AVX-512 store's
+            // arithmetic: ReLU as `_mm512_max_ps` with zero second.
+            match self.epilogue {
+                Epilogue::Store => dst.copy_from_slice(&acc[..width]),
+                Epilogue::Accumulate => {
+                    for (dst, &x) in dst.iter_mut().zip(acc) {
+                        *dst += x;
+                    }
+                }
+                Epilogue::Bias(b) => {
+                    for ((dst, &x), &b) in dst.iter_mut().zip(acc).zip(&b[col0..]) {
+                        *dst = x + b;
+                    }
+                }
+                Epilogue::BiasRelu(b) => {
+                    for ((dst, &x), &b) in dst.iter_mut().zip(acc).zip(&b[col0..]) {
+                        let v = x + b;
+                        *dst = if v > 0.0 { v } else { 0.0 };
+                    }
+                }
+                // As `_mm512_maskz_mov_ps` on `y > 0`, and `_mm512_fnmadd_ps` (one rounding
+                // in `1 - y^2`).
+                Epilogue::ReluGrad { y, ld } => {
+                    let y = &y[row * ld + col0..][..width];
+                    for ((dst, &x), &y) in dst.iter_mut().zip(acc).zip(y) {
+                        *dst = if y > 0.0 { x } else { 0.0 };
+                    }
+                }
+                Epilogue::TanhGrad { y, ld } => {
+                    let y = &y[row * ld + col0..][..width];
+                    for ((dst, &x), &y) in dst.iter_mut().zip(acc).zip(y) {
+                        *dst = x * (-y).mul_add(y, 1.0);
+                    }
+                }
             }
-        }
-    }
-}
-
-/// The epilogue on one element as the AVX-512 store computes it on a lane: a ReLU that gives
-/// `+0` unless the sum is above zero (`_mm512_max_ps` with zero second), and tanh's derivative
-/// with one rounding in `1 - y^2` (`_mm512_fnmadd_ps`).
-#[inline(always)]
-fn lane(epilogue: Epilogue<'_>, x: f32, dst: f32, row: usize, col: usize) -> f32 {
-    match epilogue {
-        Epilogue::Store => x,
-        Epilogue::Accumulate => dst + x,
-        Epilogue::Bias(b) => x + b[col],
-        Epilogue::BiasRelu(b) => {
-            let v = x + b[col];
-            if v > 0.0 { v } else { 0.0 }
-        }
-        Epilogue::ReluGrad { y, ld } => {
-            if y[row * ld + col] > 0.0 {
-                x
-            } else {
-                0.0
-            }
-        }
-        Epilogue::TanhGrad { y, ld } => {
-            let y = y[row * ld + col];
-            x * (-y).mul_add(y, 1.0)
         }
     }
 }
