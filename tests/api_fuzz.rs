@@ -702,7 +702,10 @@ enum Rule {
 const GOAL_STRATEGIES: &[&str] = &["future", "final", "episode"];
 
 /// The algorithms whose hyperparameter rules and costs this model has.
-const MODELLED_ALGOS: &[&str] = &["ddpg", "td3", "sac", "ppo", "dqn"];
+const MODELLED_ALGOS: &[&str] = &["ddpg", "td3", "sac", "ppo", "dqn", "a2c", "reinforce"];
+
+/// The algorithms that learn from a replay buffer.
+const OFF_POLICY: &[&str] = &["ddpg", "td3", "sac", "dqn"];
 
 /// The rule of `name` for `algo`, and the part of its range a small job keeps to.
 fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
@@ -713,7 +716,7 @@ fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
         _ => Some((r, (0.0, 0.0))),
     };
     let cheap = |r: Rule, lo: f64, hi: f64| Some((r, (lo, hi)));
-    let off_policy = algo != "ppo";
+    let off_policy = OFF_POLICY.contains(&algo);
     match (name, off_policy) {
         ("learning_rate", _) => full(Schedule(1e-8, 1.0)),
         ("batch_size", _) => cheap(Whole(1.0, 65_536.0), 2.0, 64.0),
@@ -758,6 +761,28 @@ fn rule(algo: &str, name: &str) -> Option<(Rule, (f64, f64))> {
             "noise_type" => full(OneOf(&["none", "normal", "ou"])),
             "ou_theta" => full(Number(0.0, 100.0)),
             "ou_dt" => full(Number(1e-6, 1.0)),
+            _ => None,
+        },
+        _ if algo == "a2c" => match name {
+            "n_steps" => cheap(Whole(1.0, 1e6), 1.0, 32.0),
+            "gae_lambda" => full(Number(0.0, 1.0)),
+            "ent_coef" => full(Number(0.0, 10.0)),
+            "vf_coef" => full(Number(0.0, 100.0)),
+            "max_grad_norm" => full(Number(1e-8, 1e6)),
+            "rms_prop_eps" => full(Number(1e-12, 1.0)),
+            "use_rms_prop" | "normalize_advantage" | "ortho_init" | "normalize" => full(Flag),
+            "n_envs" => cheap(Whole(1.0, 1024.0), 1.0, 4.0),
+            "activation_fn" => full(OneOf(&["tanh", "relu"])),
+            "workers" => cheap(Whole(1.0, 64.0), 1.0, 2.0),
+            _ => None,
+        },
+        _ if algo == "reinforce" => match name {
+            "n_envs" => cheap(Whole(1.0, 1024.0), 1.0, 2.0),
+            "vf_coef" => full(Number(0.0, 100.0)),
+            "ent_coef" => full(Number(0.0, 10.0)),
+            "max_grad_norm" => full(OptNumber(1e-8, 1e6)),
+            "baseline" | "normalize_advantage" | "ortho_init" => full(Flag),
+            "activation_fn" => full(OneOf(&["tanh", "relu"])),
             _ => None,
         },
         _ => match name {
@@ -1002,6 +1027,25 @@ fn small_hyperparams(algo: &str) -> BoxedStrategy<BTreeMap<String, Value>> {
                 ])
             })
             .boxed()
+    } else if algo == "a2c" {
+        (widths, 1u32..=32, 1u32..=4)
+            .prop_map(|(net, n_steps, n_envs)| {
+                BTreeMap::from([
+                    ("net_arch".to_owned(), net),
+                    ("n_steps".to_owned(), num(n_steps.into())),
+                    ("n_envs".to_owned(), num(n_envs.into())),
+                ])
+            })
+            .boxed()
+    } else if algo == "reinforce" {
+        (widths, 1u32..=2)
+            .prop_map(|(net, n_envs)| {
+                BTreeMap::from([
+                    ("net_arch".to_owned(), net),
+                    ("n_envs".to_owned(), num(n_envs.into())),
+                ])
+            })
+            .boxed()
     } else {
         (widths, 4u32..=64, 64u32..=4000, 0u32..=300)
             .prop_map(|(net, batch, buffer, starts)| {
@@ -1095,18 +1139,30 @@ fn env_params(env: &EnvInfo, valid: bool) -> BoxedStrategy<BTreeMap<String, Valu
 }
 
 /// Mostly Pendulum, the cheapest environment; the others now and then.
-fn env_choice(cat: &Catalog) -> BoxedStrategy<EnvInfo> {
-    let pendulum: Vec<EnvInfo> = cat
+/// An environment for a spec of `algo`: mostly one it runs on (Pendulum-v1 for the box
+/// algorithms, a discrete environment for the others), else any (refused on `spec.algo` when
+/// the kinds differ).
+fn env_choice(cat: &Catalog, algo: &str) -> BoxedStrategy<EnvInfo> {
+    let runs_box = cat
+        .algo(algo)
+        .is_none_or(|a| a.action_spaces.iter().any(|k| k == "box"));
+    let favoured: Vec<EnvInfo> = cat
         .envs
         .iter()
-        .filter(|e| e.id == "Pendulum-v1")
+        .filter(|e| {
+            if runs_box {
+                e.id == "Pendulum-v1"
+            } else {
+                e.discrete.is_some()
+            }
+        })
         .cloned()
         .collect();
     let all = cat.envs.clone();
-    if pendulum.is_empty() {
+    if favoured.is_empty() {
         return select(all).boxed();
     }
-    prop_oneof![3 => select(pendulum), 1 => select(all)].boxed()
+    prop_oneof![3 => select(favoured), 1 => select(all)].boxed()
 }
 
 fn request_id() -> BoxedStrategy<String> {
@@ -1182,8 +1238,9 @@ fn assemble(
 /// A job the server must accept: a small configuration with optional extras, all allowed.
 fn valid_spec(cat: &Catalog) -> BoxedStrategy<pb::JobSpec> {
     let algos: Vec<String> = cat.algos.iter().map(|a| a.name.clone()).collect();
-    let cat = cat.clone();
-    (env_choice(&cat), select(algos))
+    let (cat, envs) = (cat.clone(), cat.clone());
+    select(algos)
+        .prop_flat_map(move |algo| (env_choice(&envs, &algo), Just(algo)))
         .prop_flat_map(move |(env, algo)| {
             let head = (
                 prop_oneof![3 => Just(String::new()), 1 => ".{0,200}", 1 => long_text(190, 200)],
@@ -1828,7 +1885,7 @@ fn update_name() -> BoxedStrategy<String> {
     prop_oneof![
         6 => select(vec![
             "learning_rate", "tau", "noise_std", "ent_coef", "target_entropy", "clip_range",
-            "target_kl", "n_epochs",
+            "target_kl", "n_epochs", "vf_coef", "max_grad_norm",
         ])
         .prop_map(String::from),
         2 => select(vec!["net_arch", "gamma", "batch_size", "buffer_size", "n_steps"])
@@ -1867,6 +1924,7 @@ fn changeable(algo: &str) -> &'static [&'static str] {
             "target_kl",
             "n_epochs",
         ],
+        "a2c" | "reinforce" => &["learning_rate", "ent_coef", "vf_coef", "max_grad_norm"],
         _ => &[],
     }
 }
@@ -2108,8 +2166,14 @@ fn effective_number(
         .unwrap_or(1.0)
 }
 
-/// A rough estimate of a job's bytes and FLOPs per gradient step, to tell small jobs apart.
-fn cost(algo: &AlgoInfo, env: &EnvInfo, given: &BTreeMap<String, Value>) -> (f64, f64) {
+/// A rough estimate of a job's bytes and FLOPs per gradient step, to tell small jobs apart;
+/// `episode_steps` is the environment's time limit (REINFORCE holds whole episodes).
+fn cost(
+    algo: &AlgoInfo,
+    env: &EnvInfo,
+    given: &BTreeMap<String, Value>,
+    episode_steps: f64,
+) -> (f64, f64) {
     let n = |name: &str| effective_number(algo, &env.id, given, name);
     let widths: Vec<f64> = match effective(algo, &env.id, given, "net_arch").map(|v| &v.kind) {
         Some(Some(Kind::ListValue(l))) => l.values.iter().filter_map(number_of).collect(),
@@ -2123,7 +2187,19 @@ fn cost(algo: &AlgoInfo, env: &EnvInfo, given: &BTreeMap<String, Value>) -> (f64
         sizes.windows(2).map(|w| (w[0] + 1.0) * w[1]).sum::<f64>()
     };
     let activations: f64 = widths.iter().sum::<f64>() + obs + act;
-    if algo.name == "ppo" {
+    if algo.name == "a2c" || algo.name == "reinforce" {
+        // A policy over the discrete actions (or a box's) and a value network; one gradient
+        // step per rollout (A2C's n_steps per copy and worker, REINFORCE's whole episodes).
+        let logits = env.discrete.map_or(act, f64::from);
+        let params = layers(obs, logits) + layers(obs, 1.0);
+        let rows = if algo.name == "a2c" {
+            n("n_steps") * n("n_envs") * n("workers")
+        } else {
+            episode_steps * n("n_envs")
+        };
+        let bytes = rows * (obs + act + 8.0 + 2.0 * activations) * 4.0 + params * 4.0 * 8.0;
+        (bytes, rows * params * 6.0)
+    } else if algo.name == "ppo" {
         let params = layers(obs, act) + layers(obs, 1.0);
         let batch = n("batch_size");
         let rollout = n("n_steps") * n("n_envs") * (obs + act + 8.0) * 4.0;
@@ -2272,9 +2348,10 @@ impl Catalog {
                 .iter()
                 .map(|(k, v)| (k.clone(), v.clone()))
                 .collect();
-            // Rules over several of PPO's fields; reported on the field when the spec sets
-            // it, else on the hyperparameters as a whole (a preset value made invalid).
-            if a.name == "ppo" {
+            // Rules over several of PPO's and A2C's fields; reported on the field when the
+            // spec sets it, else on the hyperparameters as a whole (a preset value made
+            // invalid).
+            if a.name == "ppo" || a.name == "a2c" {
                 let n = |name: &str| effective_number(a, &env.id, &given, name);
                 let path = |name: &str| {
                     if given.contains_key(name) {
@@ -2291,8 +2368,13 @@ impl Catalog {
                     effective(a, &env.id, &given, "normalize_advantage").map(|v| &v.kind),
                     Some(Some(Kind::BoolValue(false)))
                 );
-                if normalize && (n("batch_size") < 2.0 || rollout < 2.0) {
+                // PPO needs two rows in a minibatch to normalise; A2C's one batch is the
+                // rollout.
+                if a.name == "ppo" && normalize && (n("batch_size") < 2.0 || rollout < 2.0) {
                     f.wrong.push(path("batch_size"));
+                }
+                if a.name == "a2c" && normalize && rollout < 2.0 {
+                    f.wrong.push(path("normalize_advantage"));
                 }
             }
             // An algorithm runs on the kinds of action space ListAlgorithms names; another is
@@ -2308,7 +2390,19 @@ impl Catalog {
                     f.wrong.push("spec.algo".into());
                 }
             }
-            let (bytes, flops) = cost(a, env, &given);
+            let episode_steps = params
+                .get("max_episode_steps")
+                .and_then(number_of)
+                .or_else(|| {
+                    env.params.iter().find_map(|p| match &p.kind {
+                        Some(pb::parameter::Kind::Int(i)) if p.name == "max_episode_steps" => {
+                            Some(i.default as f64)
+                        }
+                        _ => None,
+                    })
+                })
+                .unwrap_or(1000.0);
+            let (bytes, flops) = cost(a, env, &given, episode_steps);
             f.maybe_big = bytes > SMALL_BYTES || flops > SMALL_FLOPS || !f.unsure.is_empty();
         }
         f
@@ -4251,8 +4345,8 @@ async fn catalog(grpc: &Grpc<Channel>) -> Catalog {
         .expect("ListAlgorithms")
         .algorithms
         .into_iter()
-        // Only the algorithms this model knows the rules of; a2c and reinforce are not
-        // modelled yet, so the fuzzer starts no jobs of them.
+        // Only the algorithms this model knows the rules of (a new one fails the count
+        // below until it is modelled).
         .filter(|a| MODELLED_ALGOS.contains(&a.name.as_str()))
         .map(|a| AlgoInfo {
             name: a.name,
@@ -4347,7 +4441,7 @@ fn fuzz(requests: u32) {
     let grpc = [connect(), connect()];
     let cat = handle.block_on(catalog(&grpc[0]));
     assert!(
-        cat.env("Pendulum-v1").is_some() && cat.algos.len() == 5,
+        cat.env("Pendulum-v1").is_some() && cat.algos.len() == MODELLED_ALGOS.len(),
         "{cat:?}"
     );
     // A hyperparameter without a rule would leave the model unable to judge its values, and
