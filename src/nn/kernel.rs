@@ -32,15 +32,9 @@ const MR: usize = 14;
 
 /// Whether this CPU has AVX-512F, which the `_avx512` forms here need; elsewhere the same
 /// products run in `portable.rs`.
-pub(crate) fn avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+#[cfg(target_arch = "x86_64")]
+fn avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
 }
 
 /// A zeroed `f32` buffer whose start is aligned to a cache line.
